@@ -1,0 +1,82 @@
+"""Shared helpers of the benchmark scripts: timing, machine description, BENCHMARKS.md rows."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
+
+
+def machine() -> str:
+    """'NVIDIA H100 80GB HBM3' or '2-core CPU (model name)'."""
+    dev = jax.devices()[0]
+    if dev.platform != "cpu":
+        return f"{dev.device_kind} ({dev.platform}, jax {jax.__version__})"
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core CPU ({cpu}, jax {jax.__version__})"
+
+
+def commit() -> str:
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
+                             capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def timed(fn, *args, repeats: int = 3):
+    """Compiles ``fn`` (first call) and times ``repeats`` further calls.
+
+    Returns:
+      (compile_seconds, median_run_seconds, last_output)
+    """
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        runs.append(time.perf_counter() - t0)
+    return compile_s - statistics.median(runs), statistics.median(runs), out
+
+
+def markdown_table(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def append(title: str, header: list[str], rows: list[list], notes: str = "",
+           path: Path | None = None) -> str:
+    """Appends a dated section with the table to BENCHMARKS.md and returns its text."""
+    path = path or Path(os.environ.get("MJXPLAN_BENCHMARKS_MD", BENCHMARKS_MD))
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    text = (f"\n## {title}\n\n{stamp} · {machine()} · commit {commit()}\n\n"
+            f"{markdown_table(header, rows)}\n")
+    if notes:
+        text += f"\n{notes}\n"
+    if not path.exists():
+        path.write_text("# Benchmarks\n\nAppended by the scripts in `benchmarks/`; never edited by hand.\n")
+    with path.open("a") as f:
+        f.write(text)
+    return text
