@@ -337,6 +337,8 @@ class Robot:
       mass: total mass (kg).
       nominal_feet: [4, 3] feet in the base frame at the home pose.
       nominal_height: base height above the ground at the home pose with the feet on it (m).
+      com_offset: [3] whole-robot centre of mass in the base frame at the home pose.
+      inertia: [3, 3] whole-robot (composite) inertia about that COM, base axes, home pose.
     """
 
     mj_model: mujoco.MjModel
@@ -348,6 +350,8 @@ class Robot:
     mass: float
     nominal_feet: np.ndarray
     nominal_height: float
+    com_offset: np.ndarray
+    inertia: np.ndarray
 
     @property
     def foot_radius(self) -> float:
@@ -382,6 +386,7 @@ def load(scene: str = "flat") -> Robot:
     q_home = np.tile(np.array(HOME_LEG_ANGLES), (4, 1))
     feet = np.asarray(forward_kinematics(kin, jnp.asarray(q_home, jnp.float32)))
     radius = float(m.geom_size[ids.foot_geom[0], 0])
+    com, inertia = _composite_inertia(m, ids, home)
     with contextlib.redirect_stdout(io.StringIO()):
         mx = mjx.put_model(m)
     return Robot(
@@ -394,7 +399,29 @@ def load(scene: str = "flat") -> Robot:
         mass=float(m.body_subtreemass[ids.base_body]),
         nominal_feet=feet,
         nominal_height=float(-feet[:, 2].mean() + radius),
+        com_offset=com,
+        inertia=inertia,
     )
+
+
+def _composite_inertia(m: mujoco.MjModel, ids: RobotIds,
+                       qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """COM (base frame) and composite inertia about it of the robot at ``qpos``."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    d.qpos[ids.qpos_base:ids.qpos_base + 7] = [0, 0, 0, 1, 0, 0, 0]
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    com = d.subtree_com[ids.base_body].copy()
+    inertia = np.zeros((3, 3))
+    for b in range(1, m.nbody):
+        if not (b == ids.base_body or _is_descendant(m, b, ids.base_body)):
+            continue
+        rot = d.ximat[b].reshape(3, 3)
+        r = d.xipos[b] - com
+        inertia += rot @ np.diag(m.body_inertia[b]) @ rot.T
+        inertia += m.body_mass[b] * (r @ r * np.eye(3) - np.outer(r, r))
+    return com, inertia
 
 
 def collision_pairs(m: mujoco.MjModel) -> list[tuple[str, str]]:
@@ -418,3 +445,35 @@ def joint_pd_torques(q: jax.Array, dq: jax.Array, q_ref: jax.Array, kp: float, k
     """
     tau = kp * (q_ref - q) - kd * dq
     return jnp.clip(tau, -torque_limit, torque_limit)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mjxplan.robot``: prints the model summary and stands the robot for 2 s in MJX."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m mjxplan.robot", description=main.__doc__)
+    parser.add_argument("--scene", default="flat", help=f"one of {', '.join(SCENES)}")
+    args = parser.parse_args(argv)
+    if args.scene not in SCENES:
+        parser.error(f"unknown scene {args.scene!r}; expected one of {', '.join(SCENES)}")
+    from mjxplan import rollout
+
+    go2 = load(args.scene)
+    m = go2.mj_model
+    pairs = collision_pairs(m)
+    print(f"Go2 ({args.scene}): {go2.mass:.4f} kg, nq={m.nq}, nv={m.nv}, nu={m.nu}, "
+          f"timestep {m.opt.timestep * 1000:.1f} ms")
+    print(f"collision pairs checked by MJX: {len(pairs)}")
+    print("nominal stance (base frame, m):")
+    for leg, p in zip(LEGS, go2.nominal_feet):
+        print(f"  {leg}: ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f})")
+    steps = int(round(2.0 / m.opt.timestep))
+    _, base = jax.jit(lambda d: rollout.pd_hold(go2, d, steps))(rollout.init_data(go2))
+    base = np.asarray(base)
+    print(f"MJX joint-PD stand, 2 s: base height {base[-1, 2]:.4f} m, "
+          f"xy drift {np.linalg.norm(base[-1, :2] - base[steps // 2, :2]) * 100:.2f} cm")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

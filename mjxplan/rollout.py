@@ -1,18 +1,37 @@
-"""Closed-loop simulation in MJX.
+"""Closed-loop simulation of contact plans in MJX.
 
-For now: the MJX state helpers and the physics-only baseline (a joint PD holding the robot up),
-which the tests and benchmarks compare the controller against.
+``rollout`` simulates a whole contact plan (world footholds ``[T, 4, 3]``) under the controller
+as one ``lax.scan`` (cycles, then MPC re-plans, then physics steps) and returns per-transition
+records (``Transitions``). It is written for one robot: ``jax.vmap`` it over plans and initial
+states. Also here: MJX state helpers and the physics-only baseline (a joint PD holding the
+robot up) that benchmarks compare the controller against.
 
-Shape legend: ``B`` batch, ``N`` physics steps, ``4`` legs, ``3`` xyz / joints of a leg.
+Definitions (DESIGN.md §5):
+- collision: a contact between a non-foot robot geom (trunk, shank/knee) and the world;
+- fall: base below ``min_base_height`` above the footholds, or tilted past ``max_tilt``;
+- achieved contact: the foot's contact point ``record_lag`` after its scheduled touch-down;
+- contact error: horizontal distance between the plan's target and the achieved contact;
+- slip: horizontal distance the foot moved between that instant and its next lift-off;
+- transition success: no collision, no fall, no NaN during the cycle, and every achieved
+  contact within ``e_max`` (3-D) of its target.
+
+Shape legend: ``T`` transitions, ``N`` physics steps, ``4`` legs, ``3`` xyz / joints of a leg.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Callable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
+from mjxplan import controller as ctrl
+from mjxplan import gait as gait_lib
 from mjxplan import robot as robot_lib
+from mjxplan import wbc
 from mjxplan.robot import Robot, mjx
 
 #: Joint PD gains of the physics-only baseline (N m / rad, N m s / rad).
@@ -69,8 +88,18 @@ def pd_hold(robot: Robot, d: mjx.Data, n_steps: int, kp: float = HOLD_KP,
     return jax.lax.scan(body, d, None, length=n_steps)
 
 
+_SETTLED: dict[tuple[int, float], np.ndarray] = {}
+
+
 def settle_qpos(robot: Robot, seconds: float = 1.0) -> np.ndarray:
     """The home pose after ``seconds`` of PD hold in MuJoCo C (feet loaded, at rest)."""
+    key = (id(robot.mj_model), seconds)
+    if key not in _SETTLED:
+        _SETTLED[key] = _settle(robot, seconds)
+    return _SETTLED[key].copy()
+
+
+def _settle(robot: Robot, seconds: float) -> np.ndarray:
     import mujoco
     m = robot.mj_model
     d = mujoco.MjData(m)
@@ -82,3 +111,293 @@ def settle_qpos(robot: Robot, seconds: float = 1.0) -> np.ndarray:
         d.ctrl[:] = robot.ctrl_from_leg_torques(np.asarray(tau))
         mujoco.mj_step(m, d)
     return d.qpos.copy()
+
+
+# --------------------------------------------------------------------------------------------
+# Contact-plan rollouts.
+
+
+def robot_state(robot: Robot, d: mjx.Data) -> wbc.RobotState:
+    """The controller's view of an MJX data (one robot)."""
+    ids = robot.ids
+    quat = d.qpos[ids.qpos_base + 3:ids.qpos_base + 7]
+    rot = wbc.quat_to_mat(quat)
+    foot_contact = _geom_touching(robot, d, robot.ids.foot_geom)
+    dofs = _controller_dofs(robot)
+    mass_matrix = mjx.full_m(robot.mjx_model, d)[dofs][:, dofs]
+    return wbc.RobotState(
+        pos=d.qpos[ids.qpos_base:ids.qpos_base + 3],
+        quat=quat,
+        linvel=d.qvel[ids.qvel_base:ids.qvel_base + 3],
+        angvel=rot @ d.qvel[ids.qvel_base + 3:ids.qvel_base + 6],   # free joint: local axes
+        q=d.qpos[ids.joint_qpos],
+        dq=d.qvel[ids.joint_dof],
+        com=d.subtree_com[ids.base_body],
+        leg_bias=d.qfrc_bias[ids.joint_dof],
+        foot_contact=foot_contact,
+        mass_matrix=mass_matrix,
+    )
+
+
+def _controller_dofs(robot: Robot) -> np.ndarray:
+    """[18] dof indices in the order ``wbc.RobotState.mass_matrix`` documents."""
+    base = np.arange(robot.ids.qvel_base, robot.ids.qvel_base + 6)
+    return np.concatenate([base, robot.ids.joint_dof.ravel()])
+
+
+def _geom_touching(robot: Robot, d: mjx.Data, geoms: np.ndarray) -> jax.Array:
+    """[len(geoms)] bool: each geom has an active contact (penetration) with the world."""
+    contact = d._impl.contact
+    active = contact.dist < 0.0                                          # [C]
+    hit = (contact.geom[:, 0][None, :] == geoms[:, None]) | \
+          (contact.geom[:, 1][None, :] == geoms[:, None])                # [G, C]
+    return jnp.any(hit & active[None, :], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Static rollout settings.
+
+    Attributes:
+      controller: the controller settings (gait, MPC, re-plan rate).
+      settle_cycles: extra gait periods of standing on the last footholds after the plan.
+      e_max: largest distance (m) between target and achieved contact of a successful
+        transition.
+      min_base_height: the robot has fallen when the base is lower than this above the mean
+        height of its current footholds (m).
+      max_tilt: ... or when its up axis tilts more than this from vertical (rad).
+    """
+
+    controller: ctrl.ControllerConfig
+    settle_cycles: int = 1
+    e_max: float = 0.08
+    min_base_height: float = 0.12
+    max_tilt: float = 1.0
+
+
+def default_rollout_config(gait: str, **controller_overrides) -> RolloutConfig:
+    return RolloutConfig(controller=ctrl.default_config(gait, **controller_overrides))
+
+
+#: Target-adjustment hook: (robot state before the cycle, current feet [4, 3], targets [4, 3],
+#: all world) -> residual [4, 3] added to the targets. ``None`` means no adjustment.
+ResidualFn = Callable[[wbc.RobotState, jax.Array, jax.Array], jax.Array]
+
+
+@struct.dataclass
+class Transitions:
+    """Per-transition records of one rollout (arrays ``[T, ...]``).
+
+    Attributes:
+      state_before: the robot state at the start of each cycle (``wbc.RobotState`` [T]).
+      state_after: the robot state at the end of each cycle.
+      feet_before: [T, 4, 3] contact points at the start of each cycle (world).
+      targets: [T, 4, 3] the plan's footholds.
+      commanded: [T, 4, 3] the footholds given to the controller (targets + residual).
+      achieved: [T, 4, 3] achieved contact points.
+      contact_error: [T, 4] horizontal target-to-achieved distance (m).
+      slip: [T, 4] horizontal foot motion from touch-down to the next lift-off (m).
+      collision, fallen, nonfinite: [T] bool, during the cycle.
+      success: [T] bool transition success.
+      peak_torque_ratio: [T, 4, 3] largest |torque| / limit during the cycle.
+    """
+
+    state_before: wbc.RobotState
+    state_after: wbc.RobotState
+    feet_before: jax.Array
+    targets: jax.Array
+    commanded: jax.Array
+    achieved: jax.Array
+    contact_error: jax.Array
+    slip: jax.Array
+    collision: jax.Array
+    fallen: jax.Array
+    nonfinite: jax.Array
+    success: jax.Array
+    peak_torque_ratio: jax.Array
+
+
+@struct.dataclass
+class _Carry:
+    d: mjx.Data
+    cs: ctrl.ControllerState
+    achieved: jax.Array          # [T + 1, 4, 3]
+    lifted: jax.Array            # [T + 1, 4, 3]
+    failed: jax.Array            # [] once NaN: physics frozen
+
+
+@struct.dataclass
+class _StepFlags:
+    collision: jax.Array
+    fallen: jax.Array
+    nonfinite: jax.Array
+    torque_ratio: jax.Array      # [4, 3]
+
+
+def _sanitize(x: jax.Array) -> jax.Array:
+    """Non-finite values to finite ones (NaN -> 0, +-inf -> +-1 km)."""
+    return jnp.clip(jnp.nan_to_num(x, nan=0.0, posinf=1e3, neginf=-1e3), -1e3, 1e3)
+
+
+def _finite(d: mjx.Data) -> jax.Array:
+    return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+
+
+def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
+            plan: jax.Array, qpos: jax.Array | None = None, qvel: jax.Array | None = None,
+            residual_fn: ResidualFn | None = None) -> Transitions:
+    """Simulates ``plan`` [T, 4, 3] (world contact points) from ``qpos``/``qvel`` in MJX.
+
+    Args:
+      robot: the robot (its MJX model is the scene).
+      config: static settings.
+      params: controller parameters (batchable).
+      plan: [T, 4, 3] targets; transition ``i`` moves every foot to ``plan[i]``.
+      qpos, qvel: initial state (default: standing at rest, ``settle_qpos``).
+      residual_fn: target-adjustment hook, called before each cycle (default: none).
+
+    Returns:
+      ``Transitions`` with arrays ``[T, ...]``; every value is finite.
+    """
+    cc = config.controller
+    n_tr = plan.shape[0]
+    plan = jnp.asarray(plan, jnp.float32)
+    bad_plan = ~jnp.all(jnp.isfinite(plan), axis=(-1, -2))              # [T]
+    targets = _sanitize(plan)
+    d0 = init_data(robot, settle_qpos(robot) if qpos is None else qpos, qvel)
+    cs0 = ctrl.init(cc, params, robot_state(robot, d0), targets)
+    feet0 = cs0.footholds[0]
+    body_geoms = robot.ids.body_collision_geoms
+    limit = jnp.asarray(robot.torque_limit)
+    lag_steps = int(round(cc.record_lag / cc.physics_dt))
+    td_steps = np.round(cc.gait.touchdown * cc.period_steps).astype(np.int32)   # [4]
+    legs = jnp.arange(4)
+
+    def physics_step(carry: _Carry, _):
+        rs = robot_state(robot, carry.d)
+        phase = gait_lib.foot_phase(cc.gait, carry.cs.step * cc.physics_dt, n_tr)
+        cs, tau = ctrl.torques(cc, params, carry.cs, rs)
+        tau = jnp.nan_to_num(tau)
+        d_next = step_with_torques(robot, carry.d, tau)
+        ok = _finite(d_next) & ~carry.failed
+        d_next = jax.tree.map(lambda a, b: jnp.where(ok, a, b), d_next, carry.d)
+        # Contact records: foothold n of foot j is "achieved" lag steps after touch-down, and
+        # "lifted" at the last step it is stood on.
+        step_idx = carry.cs.step
+        pts = ctrl.contact_points(params, rs)
+        n = phase.foothold
+        td_step = (n - 1) * cc.period_steps + td_steps
+        record = phase.in_stance & (n >= 1) & (step_idx == td_step + lag_steps)
+        achieved = carry.achieved.at[n, legs].set(
+            jnp.where(record[:, None], pts, carry.achieved[n, legs]))
+        lifted = carry.lifted.at[n, legs].set(
+            jnp.where(phase.in_stance[:, None], pts, carry.lifted[n, legs]))
+        # Failure flags.
+        stand_z = carry.cs.footholds[n, legs, 2].mean()
+        up_z = wbc.quat_to_mat(rs.quat)[2, 2]
+        fallen = (rs.pos[2] - stand_z < config.min_base_height) | (up_z < np.cos(config.max_tilt))
+        flags = _StepFlags(collision=jnp.any(_geom_touching(robot, d_next, body_geoms)),
+                           fallen=fallen, nonfinite=~ok,
+                           torque_ratio=jnp.abs(tau) / limit)
+        return _Carry(d=d_next, cs=cs, achieved=achieved, lifted=lifted,
+                      failed=carry.failed | ~ok), flags
+
+    def replan_interval(carry: _Carry, _):
+        cs = ctrl.replan(cc, params, carry.cs, robot_state(robot, carry.d))
+        cs = cs.replace(forces=jnp.nan_to_num(cs.forces))
+        carry, flags = jax.lax.scan(physics_step, carry.replace(cs=cs), None,
+                                    length=cc.replan_steps)
+        return carry, flags
+
+    def cycle(carry: _Carry, c):
+        rs = robot_state(robot, carry.d)
+        feet = ctrl.contact_points(params, rs)
+        if residual_fn is not None:
+            nxt = jnp.minimum(c + 1, n_tr)
+            res = residual_fn(rs, feet, carry.cs.footholds[nxt])
+            res = jnp.where(c < n_tr, jnp.nan_to_num(res), 0.0)
+            fh = carry.cs.footholds.at[nxt].add(res)
+            carry = carry.replace(cs=carry.cs.replace(footholds=fh))
+        carry, flags = jax.lax.scan(replan_interval, carry, None, length=cc.replans_per_cycle)
+        flags = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), flags)
+        summary = _StepFlags(collision=flags.collision.any(), fallen=flags.fallen.any(),
+                             nonfinite=flags.nonfinite.any(),
+                             torque_ratio=flags.torque_ratio.max(axis=0))
+        return carry, (rs, feet, summary)
+
+    t_total = n_tr + config.settle_cycles
+    carry0 = _Carry(d=d0, cs=cs0, achieved=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
+                    lifted=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
+                    failed=jnp.zeros((), bool))
+    carry, (states, feet, flags) = jax.lax.scan(cycle, carry0, jnp.arange(t_total))
+    final_state = robot_state(robot, carry.d)
+    states_all = jax.tree.map(lambda s, f: jnp.concatenate([s, f[None]], axis=0),
+                              states, final_state)
+    achieved = carry.achieved[1:]
+    # The last foothold's slip runs until the end of the settle phase.
+    lifted = carry.lifted[1:]
+    err_h = jnp.linalg.norm((achieved - targets)[..., :2], axis=-1)
+    err_3d = jnp.linalg.norm(achieved - targets, axis=-1)
+    slip = jnp.linalg.norm((lifted - achieved)[..., :2], axis=-1)
+    # A failure in a cycle persists: later cycles of a fallen or frozen robot fail too.
+    collision = flags.collision[:n_tr]
+    fallen = jnp.cumsum(flags.fallen[:n_tr]) > 0
+    nonfinite = jnp.cumsum(flags.nonfinite[:n_tr]) > 0
+    # Settle-phase failures count against the last transition.
+    last_fail = jnp.any(flags.collision[n_tr:] | flags.fallen[n_tr:] | flags.nonfinite[n_tr:])
+    success = (~collision & ~fallen & ~nonfinite & jnp.all(err_3d <= config.e_max, axis=-1)
+               & ~bad_plan)
+    success = success.at[-1].set(success[-1] & ~last_fail)
+    clean = _sanitize
+    return Transitions(
+        state_before=jax.tree.map(lambda s: clean(s[:n_tr]), states_all),
+        state_after=jax.tree.map(lambda s: clean(s[1:n_tr + 1]), states_all),
+        feet_before=clean(feet[:n_tr]),
+        targets=targets,
+        commanded=clean(carry.cs.footholds[1:]),
+        achieved=clean(achieved),
+        contact_error=clean(err_h),
+        slip=clean(slip),
+        collision=collision,
+        fallen=fallen,
+        nonfinite=nonfinite,
+        success=success,
+        peak_torque_ratio=clean(flags.torque_ratio[:n_tr]),
+    )
+
+
+def random_plans(key: jax.Array, start_feet: jax.Array, batch: int, num_transitions: int,
+                 forward: tuple[float, float] = (0.10, 0.20), lateral: float = 0.05,
+                 perturbation: float = 0.03, height: float = 0.02) -> jax.Array:
+    """Random flat-ground contact plans: the stance moves by a random step per transition and
+    each target gets an independent per-foot perturbation.
+
+    Args:
+      key: PRNG key.
+      start_feet: [4, 3] contact points the plans start from.
+      batch: B plans.
+      num_transitions: T transitions per plan.
+      forward: range of the forward step per transition (m).
+      lateral: largest lateral step per transition (m, either side).
+      perturbation: largest per-foot horizontal perturbation of a target (m, each axis).
+      height: largest per-foot target height offset (m, either sign).
+
+    Returns:
+      [B, T, 4, 3] targets (world contact points).
+    """
+    k_fwd, k_lat, k_xy, k_z = jax.random.split(key, 4)
+    shape = (batch, num_transitions)
+    fwd = jax.random.uniform(k_fwd, shape, minval=forward[0], maxval=forward[1])
+    lat = jax.random.uniform(k_lat, shape, minval=-lateral, maxval=lateral)
+    steps = jnp.stack([fwd, lat, jnp.zeros_like(fwd)], axis=-1)
+    base = jnp.cumsum(steps, axis=1)                                     # [B, T, 3]
+    xy = jax.random.uniform(k_xy, shape + (4, 2), minval=-perturbation, maxval=perturbation)
+    z = jax.random.uniform(k_z, shape + (4, 1), minval=-height, maxval=height)
+    return start_feet + base[:, :, None, :] + jnp.concatenate([xy, z], axis=-1)
+
+
+def start_feet(robot: Robot, params: ctrl.ControllerParams,
+               qpos: np.ndarray | None = None) -> jax.Array:
+    """[4, 3] contact points of the feet at ``qpos`` (default: standing at rest)."""
+    d = init_data(robot, settle_qpos(robot) if qpos is None else qpos)
+    return ctrl.contact_points(params, robot_state(robot, d))

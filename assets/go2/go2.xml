@@ -36,7 +36,7 @@
         <geom contype="0" conaffinity="0" group="2" density="0" rgba="0.25 0.25 0.28 1"/>
       </default>
       <default class="collision">
-        <geom contype="0" conaffinity="1" group="3" density="0" rgba="0.8 0.3 0.3 0.5"/>
+        <geom contype="0" conaffinity="1" group="3" density="0" rgba="0.8 0.3 0.3 0.5" solref="0.01 1"/>
         <default class="foot">
           <geom type="sphere" size="0.022" pos="-0.002 0 -0.213" friction="0.8 0.02 0.01"
                 rgba="0.1 0.1 0.1 1"/>

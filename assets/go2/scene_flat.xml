@@ -15,6 +15,6 @@
   <worldbody>
     <light pos="0 0 1.5" dir="0 0 -1" directional="true"/>
     <geom name="floor" size="0 0 0.05" type="plane" material="groundplane" contype="1"
-          conaffinity="0" friction="0.8 0.02 0.01"/>
+          conaffinity="0" friction="0.8 0.02 0.01" solref="0.01 1"/>
   </worldbody>
 </mujoco>

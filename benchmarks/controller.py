@@ -1,0 +1,182 @@
+"""Controller benchmark: accuracy, reliability, envelope and throughput on flat ground.
+
+    python -m benchmarks.controller                       # everything, CPU-sized
+    python -m benchmarks.controller --sections accuracy --plans 64
+    python -m benchmarks.controller --sections throughput --batch 4096   # on a GPU
+
+Sections (each appends its table to BENCHMARKS.md):
+- accuracy: per gait, ``--plans`` random 10-transition plans (forward 0.10-0.20 m, lateral up
+  to +-0.05 m, per-foot perturbation up to 3 cm, per-foot target height up to +-2 cm): transition
+  and plan success, contact error (mean, median, p95), slip, peak torque / limit; the same with
+  the MPC's mass and inertia off by -10 % and +10 %; and plans that keep the feet in place.
+- envelope: success and contact error for constant steps, forward 0-0.35 m x lateral 0-0.15 m,
+  per gait; a PNG (``--envelope-png``) and a table.
+- throughput: controller-in-the-loop steps/s over physics-only steps/s (a joint PD holding the
+  robot up), same model, batch and run; transitions/s; compile time apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks import common
+from mjxplan import controller as ctrl
+from mjxplan import robot as robot_lib
+from mjxplan import rollout
+
+GAITS = ("jump", "trot")
+
+
+def _batched_rollout(go2, cfg):
+    """jit(vmap(rollout)) over plans and controller parameters."""
+    return jax.jit(jax.vmap(lambda plan, params: rollout.rollout(go2, cfg, params, plan)))
+
+
+def _tile(params, n):
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), params)
+
+
+def _summarize(tr) -> dict:
+    success = np.asarray(tr.success)                                   # [B, T]
+    err = np.asarray(tr.contact_error) * 100                           # cm [B, T, 4]
+    slip = np.asarray(tr.slip) * 100
+    ok = success[..., None].repeat(4, -1)
+    e = err[ok] if ok.any() else err.ravel()
+    return dict(transition_success=success.mean(), plan_success=success.all(-1).mean(),
+                err_mean=e.mean(), err_median=np.median(e), err_p95=np.percentile(e, 95),
+                slip_mean=slip[ok].mean() if ok.any() else np.nan,
+                torque=np.asarray(tr.peak_torque_ratio).max(axis=(0, 1, 2)))
+
+
+def accuracy(go2, n_plans: int, n_transitions: int, seed: int) -> None:
+    rows = []
+    for gait in GAITS:
+        cfg = rollout.default_rollout_config(gait)
+        run = _batched_rollout(go2, cfg)
+        params = ctrl.default_params(go2)
+        feet = rollout.start_feet(go2, params)
+        plans = rollout.random_plans(jax.random.key(seed), feet, n_plans, n_transitions)
+        in_place = jnp.broadcast_to(feet, plans.shape)
+        cases = [("random", plans, params), ("random, MPC mass/inertia -10 %", plans,
+                  ctrl.default_params(go2, 0.9, 0.9)),
+                 ("random, MPC mass/inertia +10 %", plans, ctrl.default_params(go2, 1.1, 1.1)),
+                 ("feet in place", in_place, params)]
+        for name, p, prm in cases:
+            t0 = time.perf_counter()
+            tr = jax.block_until_ready(run(p, _tile(prm, n_plans)))
+            wall = time.perf_counter() - t0
+            s = _summarize(tr)
+            rows.append([gait, name, n_plans, f"{100 * s['transition_success']:.1f}",
+                         f"{100 * s['plan_success']:.1f}", f"{s['err_mean']:.2f}",
+                         f"{s['err_median']:.2f}", f"{s['err_p95']:.2f}", f"{s['slip_mean']:.2f}",
+                         "/".join(f"{x:.2f}" for x in s["torque"]), f"{wall:.0f}"])
+            print(rows[-1], flush=True)
+    print(common.append(
+        f"Controller accuracy and reliability ({n_transitions}-transition plans, flat ground)",
+        ["gait", "plans", "n", "transition success %", "plan success %", "contact err mean cm",
+         "median cm", "p95 cm", "slip cm", "peak torque/limit hip/thigh/calf",
+         "wall s (incl. compile)"], rows,
+        notes="Random plans: forward 0.10-0.20 m, lateral +-0.05 m per transition, per-foot "
+              "perturbation +-3 cm, target height +-2 cm. Contact error: horizontal distance "
+              "target to foot 30 ms after scheduled touch-down, over successful transitions. "
+              "Slip: foot motion from then until lift-off."))
+
+
+def envelope(go2, png: str | None, n_rep: int, seed: int) -> None:
+    forward = np.round(np.arange(0.0, 0.351, 0.05), 3)
+    lateral = np.round(np.arange(0.0, 0.151, 0.05), 3)
+    rows = []
+    grids = {}
+    for gait in GAITS:
+        cfg = rollout.default_rollout_config(gait)
+        run = _batched_rollout(go2, cfg)
+        params = ctrl.default_params(go2)
+        feet = rollout.start_feet(go2, params)
+        n_tr = 4
+        fx, ly = np.meshgrid(forward, lateral, indexing="ij")
+        cells = np.stack([fx.ravel(), ly.ravel()], -1)                   # [C, 2]
+        steps = np.repeat(cells, n_rep, axis=0)
+        key = jax.random.key(seed)
+        noise = rollout.random_plans(key, jnp.zeros((4, 3)), len(steps), n_tr, forward=(0, 0),
+                                     lateral=0.0, perturbation=0.01, height=0.0)
+        k = np.arange(1, n_tr + 1)[None, :, None]
+        base = np.concatenate([steps, np.zeros((len(steps), 1))], -1)[:, None, :] * k
+        plans = feet + base[:, :, None, :] + noise
+        tr = jax.block_until_ready(run(jnp.asarray(plans, jnp.float32),
+                                       _tile(params, len(steps))))
+        succ = np.asarray(tr.success).reshape(len(cells), n_rep, n_tr)
+        err = np.asarray(tr.contact_error).reshape(len(cells), n_rep, n_tr, 4) * 100
+        rate = succ.mean(axis=(1, 2)).reshape(fx.shape)
+        e = np.where(succ[..., None], err, np.nan)
+        mean_err = np.nanmean(e.reshape(len(cells), -1), axis=1).reshape(fx.shape)
+        grids[gait] = (rate, mean_err)
+        for i, f in enumerate(forward):
+            for j, l in enumerate(lateral):
+                rows.append([gait, f"{f:.2f}", f"{l:.2f}", f"{100 * rate[i, j]:.0f}",
+                             "-" if np.isnan(mean_err[i, j]) else f"{mean_err[i, j]:.2f}"])
+    print(common.append("Controller envelope (constant steps, flat ground)",
+                        ["gait", "forward m", "lateral m", "transition success %",
+                         "contact err cm"], rows,
+                        notes=f"{n_rep} plans of 4 transitions per cell, +-1 cm per-foot noise."))
+    if png:
+        from mjxplan import viz
+        viz.envelope_png(png, forward, lateral, grids)
+        print(f"wrote {png}")
+
+
+def throughput(go2, batch: int, gait: str, transitions: int) -> None:
+    cfg = rollout.default_rollout_config(gait)
+    params = ctrl.default_params(go2)
+    feet = rollout.start_feet(go2, params)
+    plans = rollout.random_plans(jax.random.key(0), feet, batch, transitions)
+    run = _batched_rollout(go2, cfg)
+    prm = _tile(params, batch)
+    compile_s, run_s, _ = common.timed(lambda p: run(p, prm).success, plans, repeats=2)
+    steps = (transitions + cfg.settle_cycles) * cfg.controller.period_steps
+    closed = batch * steps / run_s
+    d0 = rollout.init_data(go2, rollout.settle_qpos(go2))
+    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), d0)
+    hold = jax.jit(jax.vmap(lambda d: rollout.pd_hold(go2, d, steps)[0].qpos))
+    p_compile, p_run, _ = common.timed(hold, data, repeats=2)
+    physics = batch * steps / p_run
+    row = [gait, batch, f"{closed:,.0f}", f"{physics:,.0f}", f"{closed / physics:.2f}",
+           f"{batch * transitions / run_s:,.0f}", f"{compile_s:.0f}", f"{p_compile:.0f}"]
+    print(common.append("Controller throughput (closed loop vs physics only)",
+                        ["gait", "batch", "closed-loop steps/s", "physics-only steps/s", "ratio",
+                         "transitions/s", "compile s (closed)", "compile s (physics)"], [row],
+                        notes=f"{transitions}-transition random plans + {cfg.settle_cycles} "
+                              "settle cycle; MPC re-plans every "
+                              f"{cfg.controller.replan_steps} steps with "
+                              f"{cfg.controller.mpc.iterations} FISTA iterations."))
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sections", default="accuracy,envelope,throughput")
+    p.add_argument("--plans", type=int, default=256)
+    p.add_argument("--transitions", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--envelope-reps", type=int, default=4)
+    p.add_argument("--envelope-png", default="docs/controller_envelope.png")
+    p.add_argument("--batch", type=int, nargs="+", default=[512])
+    p.add_argument("--throughput-gaits", default="jump,trot")
+    args = p.parse_args(argv)
+    go2 = robot_lib.load()
+    sections = args.sections.split(",")
+    if "accuracy" in sections:
+        accuracy(go2, args.plans, args.transitions, args.seed)
+    if "envelope" in sections:
+        envelope(go2, args.envelope_png, args.envelope_reps, args.seed)
+    if "throughput" in sections:
+        for gait in args.throughput_gaits.split(","):
+            for b in args.batch:
+                throughput(go2, b, gait, 4)
+
+
+if __name__ == "__main__":
+    main()

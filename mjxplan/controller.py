@@ -1,0 +1,372 @@
+"""The contact-plan controller: gait schedule + MPC + whole-body torques, one step at a time.
+
+The controller follows a sequence of footholds ``F`` [T + 1, 4, 3] (world contact points on
+the ground surface; ``F[0]`` is where the feet stand when the plan starts, ``F[i + 1]`` the
+targets of transition ``i``). It is simulator-agnostic: it reads a ``wbc.RobotState`` and
+returns leg torques, so the same code drives MJX (``rollout``), MuJoCo C or a robot::
+
+    cfg = controller.default_config("jump")
+    params = controller.default_params(go2)
+    cs = controller.init(cfg, params, robot_state, plan)          # plan: [T, 4, 3]
+    for _ in range(n):
+        cs, tau = controller.step(cfg, params, cs, robot_state)    # tau: [4, 3]
+        ... apply tau for one physics step, read robot_state ...
+
+``step`` re-solves the MPC every ``replan_steps`` physics steps (``lax.cond``); batched code
+(``rollout``) calls ``replan`` and ``torques`` directly on a fixed schedule instead, so that a
+``vmap`` does not evaluate the solve at every step.
+
+COM reference: the COM sits ``com_height`` above the mean of the footholds it stands on, over
+their centroid, at the middle of each cycle's first all-feet-down window ("anchors"); between
+anchors it moves at constant velocity. For the jump, the height follows a ballistic arc in
+flight (take-off and touch-down ``jump_lift`` above the stance height) and a constant-force
+(parabolic) dip in stance joining landing to take-off. Roll, pitch and yaw follow the tilt and
+heading of the footholds. Knots that contain a touch-down get ``touchdown_weight``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjxplan import gait as gait_lib
+from mjxplan import mpc
+from mjxplan import robot as robot_lib
+from mjxplan import wbc
+from mjxplan.gait import Gait
+from mjxplan.wbc import RobotState
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Static controller settings (hashable).
+
+    Attributes:
+      gait: the gait.
+      mpc: MPC solver settings (its ``dt`` is the knot length).
+      physics_dt: simulator step (s).
+      replan_steps: physics steps between MPC solves; must divide the gait period.
+      jump_lift: flight-phase reference raised by this much above the stance height (m).
+      touchdown_weight: state-cost multiplier on knots that contain a touch-down.
+      record_lag: achieved contacts are read this long after the scheduled touch-down (s).
+    """
+
+    gait: Gait
+    mpc: mpc.MPCConfig
+    physics_dt: float = 0.002
+    replan_steps: int = 10
+    jump_lift: float = 0.03
+    touchdown_weight: float = 3.0
+    record_lag: float = 0.03
+
+    def __post_init__(self):
+        period_steps = self.gait.period / self.physics_dt
+        if abs(period_steps - round(period_steps)) > 1e-6:
+            raise ValueError("the gait period must be a whole number of physics steps")
+        if round(period_steps) % self.replan_steps:
+            raise ValueError(f"replan_steps={self.replan_steps} must divide the "
+                             f"{round(period_steps)} physics steps of a {self.gait.name} period")
+
+    @property
+    def period_steps(self) -> int:
+        return int(round(self.gait.period / self.physics_dt))
+
+    @property
+    def replans_per_cycle(self) -> int:
+        return self.period_steps // self.replan_steps
+
+
+def default_config(gait: str | Gait, **overrides) -> ControllerConfig:
+    """The tuned settings for ``gait`` ("jump" or "trot"); keyword overrides replace fields."""
+    g = gait_lib.get(gait) if isinstance(gait, str) else gait
+    if g.has_flight:
+        base = dict(mpc=mpc.MPCConfig(horizon=25, dt=0.02, iterations=40), replan_steps=10)
+    else:
+        base = dict(mpc=mpc.MPCConfig(horizon=20, dt=0.03, iterations=40), replan_steps=15)
+    base.update(overrides)
+    return ControllerConfig(gait=g, **base)
+
+
+@struct.dataclass
+class ControllerParams:
+    """Numeric controller parameters (a pytree: batch it to vary them across robots).
+
+    Attributes:
+      mpc: MPC model and cost.
+      gains: torque-layer gains.
+      kin: analytic leg geometry.
+      torque_limit: [4, 3] motor limits.
+      foot_radius: foot sphere radius (m): foot centre = contact point + radius * z.
+      com_height: nominal COM height above the footholds (m).
+    """
+
+    mpc: mpc.MPCParams
+    gains: wbc.WBCGains
+    kin: robot_lib.LegKinematics
+    torque_limit: jax.Array
+    foot_radius: jax.Array
+    com_height: jax.Array
+
+
+def default_params(robot: robot_lib.Robot, mass_scale: float = 1.0,
+                   inertia_scale: float = 1.0) -> ControllerParams:
+    """Controller parameters for ``robot``; the scales perturb the MPC's model of it."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    w_state = [100.0, 100.0, 30.0,  300.0, 300.0, 500.0,  2.0, 2.0, 2.0,  10.0, 10.0, 10.0]
+    mpc_params = mpc.MPCParams(
+        mass=f32(robot.mass * mass_scale),
+        inertia=f32(robot.inertia * inertia_scale),
+        mu=f32(0.5),
+        f_max=f32(250.0),
+        w_state=f32(w_state),
+        w_force=f32(1e-3),
+    )
+    gains = wbc.WBCGains(swing_kp=f32(2000.0), swing_kd=f32(40.0), stance_kd=f32(0.5))
+    com_height = robot.nominal_height + robot.com_offset[2] - 0.005
+    return ControllerParams(mpc=mpc_params, gains=gains, kin=robot.kin,
+                            torque_limit=f32(robot.torque_limit),
+                            foot_radius=f32(robot.foot_radius), com_height=f32(com_height))
+
+
+@struct.dataclass
+class ControllerState:
+    """The controller's memory between steps.
+
+    Attributes:
+      step: physics steps since the plan started.
+      footholds: [T + 1, 4, 3] footholds in use (contact points, world); the target-adjustment
+        hook may change ``footholds[c + 1]`` before cycle ``c``.
+      liftoff: [4, 3] contact point where each foot left (or stands on) its last foothold.
+      liftoff_base: [4, 3] base position at that instant.
+      forces: [N, 4, 3] the latest MPC solution (its knot 0 is applied).
+      info: diagnostics of the latest solve.
+    """
+
+    step: jax.Array
+    footholds: jax.Array
+    liftoff: jax.Array
+    liftoff_base: jax.Array
+    forces: jax.Array
+    info: mpc.SolveInfo
+
+
+def contact_points(params: ControllerParams, rs: RobotState) -> jax.Array:
+    """[4, 3] the feet's ground contact points (foot centres minus the radius in z)."""
+    feet = wbc.feet_kinematics(params.kin, rs).pos
+    return feet.at[:, 2].add(-params.foot_radius)
+
+
+def init(config: ControllerConfig, params: ControllerParams, rs: RobotState,
+         plan: jax.Array) -> ControllerState:
+    """A controller state at the start of ``plan`` [T, 4, 3] with the robot in state ``rs``."""
+    feet = contact_points(params, rs)
+    footholds = jnp.concatenate([feet[None], jnp.asarray(plan, feet.dtype)], axis=0)
+    n = config.mpc.horizon
+    contact = jnp.ones((n, 4))
+    zero_info = mpc.SolveInfo(cost=jnp.zeros(()), initial_cost=jnp.zeros(()),
+                              lipschitz=jnp.zeros(()), cone_violation=jnp.zeros(()))
+    return ControllerState(step=jnp.zeros((), jnp.int32), footholds=footholds, liftoff=feet,
+                           liftoff_base=jnp.broadcast_to(rs.pos, (4, 3)),
+                           forces=mpc.gravity_sharing_forces(contact, params.mpc.mass),
+                           info=zero_info)
+
+
+def _pose_of(footholds: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Centroid [..., 3] and (roll, pitch, yaw) [..., 3] of foothold sets [..., 4, 3]."""
+    centroid = footholds.mean(axis=-2)
+    front = 0.5 * (footholds[..., 0, :] + footholds[..., 1, :])
+    rear = 0.5 * (footholds[..., 2, :] + footholds[..., 3, :])
+    left = 0.5 * (footholds[..., 0, :] + footholds[..., 2, :])
+    right = 0.5 * (footholds[..., 1, :] + footholds[..., 3, :])
+    fwd = front - rear
+    side = left - right
+    yaw = jnp.arctan2(fwd[..., 1], fwd[..., 0])
+    pitch = -jnp.arctan2(fwd[..., 2], jnp.linalg.norm(fwd[..., :2], axis=-1))
+    roll = jnp.arctan2(side[..., 2], jnp.linalg.norm(side[..., :2], axis=-1))
+    return centroid, jnp.stack([roll, pitch, yaw], axis=-1)
+
+
+def _wrap(a: jax.Array) -> jax.Array:
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def reference(config: ControllerConfig, params: ControllerParams, footholds: jax.Array,
+              t: jax.Array, yaw_now: jax.Array) -> jax.Array:
+    """Reference states [K, 12] at times ``t`` [K] (s since the plan started).
+
+    Args:
+      footholds: [T + 1, 4, 3].
+      t: [K] times.
+      yaw_now: measured yaw; the reference yaw is unwrapped next to it.
+    """
+    g = config.gait
+    n_tr = footholds.shape[0] - 1
+    centroid, angles = _pose_of(footholds)                               # [T + 1, 3] each
+    anchors = centroid.at[:, 2].add(params.com_height)
+    # Constant-velocity interpolation between anchors at n * period + support_anchor.
+    u = (t - g.support_anchor) / g.period
+    n0 = jnp.clip(jnp.floor(u), 0, n_tr).astype(jnp.int32)
+    n1 = jnp.minimum(n0 + 1, n_tr)
+    s = jnp.clip(u - n0, 0.0, 1.0)[:, None]
+    moving = ((u >= 0) & (u < n_tr))[:, None]
+    pos = anchors[n0] + s * (anchors[n1] - anchors[n0])
+    vel = jnp.where(moving, (anchors[n1] - anchors[n0]) / g.period, 0.0)
+    d_ang = _wrap(angles[n1] - angles[n0])
+    ang = angles[n0] + s * d_ang
+    ang_rate = jnp.where(moving, d_ang / g.period, 0.0)
+    if g.has_flight:
+        z, vz = _jump_height(config, anchors[:, 2], t)
+        pos = pos.at[:, 2].set(z)
+        vel = vel.at[:, 2].set(vz)
+    ang = ang.at[:, 2].set(yaw_now + _wrap(ang[:, 2] - yaw_now))
+    omega = jnp.zeros_like(ang).at[:, 2].set(ang_rate[:, 2])
+    return jnp.concatenate([ang, pos, omega, vel], axis=-1)
+
+
+def _jump_height(config: ControllerConfig, stance_z: jax.Array,
+                 t: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """COM height and vertical velocity [K] of the jump reference.
+
+    Cycle ``c`` starts on the ground at ``stance_z[c]`` (+ lift, landing velocity) and pushes
+    off at ``liftoff`` with the velocity of the ballistic arc that lands on
+    ``stance_z[c + 1] + lift`` one period later. Before cycle 0 the robot is at rest; in the
+    settle phase it comes to rest at ``stance_z[T]``.
+    """
+    g = config.gait
+    n_tr = stance_z.shape[0] - 1
+    t_st = float(g.liftoff[0]) * g.period                                # stance duration
+    t_fl = g.period - t_st                                               # flight duration
+    lift = config.jump_lift
+    c = jnp.clip(jnp.floor(t / g.period), 0, n_tr).astype(jnp.int32)
+    tau = jnp.clip(t - c * g.period, 0.0, None)
+    z_to = stance_z[c] + lift
+    z_td = stance_z[jnp.minimum(c + 1, n_tr)] + lift
+    vz_to = (z_td - z_to) / t_fl + 0.5 * mpc.GRAVITY * t_fl
+    # Landing into cycle c (from cycle c - 1's arc); at rest before cycle 0.
+    c_prev = jnp.maximum(c - 1, 0)
+    z_land = jnp.where(c > 0, stance_z[c] + lift, stance_z[0])
+    vz_land_prev = ((stance_z[c] - stance_z[c_prev]) / t_fl + 0.5 * mpc.GRAVITY * t_fl
+                    - mpc.GRAVITY * t_fl)
+    vz_land = jnp.where(c > 0, vz_land_prev, 0.0)
+    # Settle phase (c == T): land, then come to rest at stance height.
+    settling = c >= n_tr
+    z_end = jnp.where(settling, stance_z[n_tr], z_to)
+    v_end = jnp.where(settling, 0.0, vz_to)
+    # Stance: cubic Hermite from (z_land, vz_land) to (z_end, v_end) over t_st.
+    s = jnp.clip(tau / t_st, 0.0, 1.0)
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    z_st = h00 * z_land + h10 * t_st * vz_land + h01 * z_end + h11 * t_st * v_end
+    dh00, dh10 = (6 * s**2 - 6 * s) / t_st, 3 * s**2 - 4 * s + 1
+    dh01, dh11 = (-6 * s**2 + 6 * s) / t_st, 3 * s**2 - 2 * s
+    vz_st = dh00 * z_land + dh10 * vz_land + dh01 * z_end + dh11 * v_end
+    # Flight: ballistic.
+    tf = jnp.clip(tau - t_st, 0.0, t_fl)
+    z_fl = z_to + vz_to * tf - 0.5 * mpc.GRAVITY * tf**2
+    vz_fl = vz_to - mpc.GRAVITY * tf
+    in_stance = (tau < t_st) | settling
+    z = jnp.where(in_stance, z_st, z_fl)
+    vz = jnp.where(in_stance, vz_st, vz_fl)
+    before = t < 0
+    return jnp.where(before, stance_z[0], z), jnp.where(before, 0.0, vz)
+
+
+def _touchdown_weight(config: ControllerConfig, t: jax.Array, n_tr: int) -> jax.Array:
+    """[K] state-cost multipliers: ``touchdown_weight`` on the first knot at or after a
+    scheduled touch-down (knot times ``t`` [K])."""
+    g = config.gait
+    dt = config.mpc.dt
+    td = jnp.asarray(np.unique(g.touchdown) * g.period)                  # touch-downs in a cycle
+    c = jnp.floor(t / g.period)[:, None]
+    hit = jnp.zeros(t.shape, bool)
+    for cycle in (c, c - 1):                                             # this and last cycle's
+        td_time = cycle * g.period + td[None, :]
+        rel = t[:, None] - td_time
+        valid = (cycle >= 0) & (cycle < n_tr)
+        hit = hit | jnp.any((rel >= 0.0) & (rel < dt) & valid, axis=-1)
+    return jnp.where(hit, config.touchdown_weight, 1.0)
+
+
+def mpc_problem(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
+                rs: RobotState) -> mpc.MPCProblem:
+    """The MPC data at the controller's current time."""
+    g = config.gait
+    n_tr = cs.footholds.shape[0] - 1
+    n, dt = config.mpc.horizon, config.mpc.dt
+    t_now = cs.step * config.physics_dt
+    t_knots = t_now + dt * jnp.arange(n + 1)
+    euler = wbc.quat_to_euler(rs.quat)
+    com_vel = rs.linvel + jnp.cross(rs.angvel, rs.com - rs.pos)
+    x0 = jnp.concatenate([euler, rs.com, rs.angvel, com_vel])
+    contact = gait_lib.stance_fraction_in(g, t_knots[:-1], dt, n_tr)     # [N, 4]
+    # Lever arms: the measured foot while it stays on its current foothold, else the plan.
+    now = gait_lib.foot_phase(g, t_now, n_tr)
+    later = gait_lib.foot_phase(g, t_knots[:-1] + 0.5 * dt, n_tr)      # [N, 4]
+    planned = cs.footholds[later.foothold, jnp.arange(4)]                # [N, 4, 3]
+    measured = contact_points(params, rs)
+    same = now.in_stance[None, :] & (later.foothold == now.foothold[None, :])
+    feet = jnp.where(same[..., None], measured[None], planned)
+    x_ref = reference(config, params, cs.footholds, t_knots, euler[2])
+    weight = _touchdown_weight(config, t_knots[1:], n_tr)
+    return mpc.MPCProblem(x0=x0, contact=contact, feet=feet, x_ref=x_ref, knot_weight=weight)
+
+
+def replan(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
+           rs: RobotState) -> ControllerState:
+    """Re-solves the MPC, warm-started from the previous solution shifted by one knot."""
+    problem = mpc_problem(config, params, cs, rs)
+    warm = jnp.concatenate([cs.forces[1:], cs.forces[-1:]], axis=0)
+    forces, _, info = mpc.solve(problem, params.mpc, config.mpc, warm)
+    return cs.replace(forces=forces, info=info)
+
+
+def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
+            rs: RobotState) -> tuple[ControllerState, jax.Array]:
+    """Leg torques [4, 3] for this physics step; advances the controller clock by one step."""
+    g = config.gait
+    n_tr = cs.footholds.shape[0] - 1
+    t = cs.step * config.physics_dt
+    phase = gait_lib.foot_phase(g, t, n_tr)
+    feet = wbc.feet_kinematics(params.kin, rs)
+    contact_pts = feet.pos.at[:, 2].add(-params.foot_radius)
+    liftoff = jnp.where(phase.in_stance[:, None], contact_pts, cs.liftoff)
+    liftoff_base = jnp.where(phase.in_stance[:, None], rs.pos, cs.liftoff_base)
+    up = jnp.array([0.0, 0.0, 1.0]) * params.foot_radius
+    target = cs.footholds[phase.foothold, jnp.arange(4)] + up
+    if g.has_flight:
+        # In flight the feet move relative to the (ballistic) base, from where they left it to
+        # where the target will be relative to the base at touch-down: the legs barely move,
+        # so they exchange little angular momentum with the trunk.
+        t_left = (1.0 - phase.swing_progress) * g.swing_duration
+        base_td = (rs.pos + rs.linvel * t_left[:, None]
+                   - 0.5 * mpc.GRAVITY * (t_left**2)[:, None] * jnp.array([0.0, 0.0, 1.0]))
+        rel_pos, rel_vel = gait_lib.swing_trajectory(liftoff + up - liftoff_base, target - base_td,
+                                                     phase.swing_progress, g.swing_duration,
+                                                     g.step_height)
+        swing_pos, swing_vel = rs.pos + rel_pos, rs.linvel + rel_vel
+    else:
+        swing_pos, swing_vel = gait_lib.swing_trajectory(liftoff + up, target,
+                                                         phase.swing_progress,
+                                                         g.swing_duration, g.step_height)
+    # Base accelerations the MPC's knot-0 wrench gives its rigid-body model.
+    f0 = cs.forces[0]
+    base_acc = f0.sum(axis=0) / params.mpc.mass + jnp.array([0.0, 0.0, -mpc.GRAVITY])
+    rz = mpc._rot_z(wbc.quat_to_euler(rs.quat)[2])
+    inertia_w = rz @ params.mpc.inertia @ rz.T
+    ang_acc = jnp.linalg.solve(inertia_w, jnp.cross(contact_pts - rs.com, f0).sum(axis=0))
+    ff = wbc.stance_feedforward(feet, rs, phase.in_stance, base_acc, ang_acc)
+    tau = wbc.leg_torques(feet, rs, phase.in_stance, f0, swing_pos, swing_vel,
+                          params.gains, params.torque_limit, ff)
+    return cs.replace(step=cs.step + 1, liftoff=liftoff, liftoff_base=liftoff_base), tau
+
+
+def step(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
+         rs: RobotState) -> tuple[ControllerState, jax.Array]:
+    """One physics step of control: re-plan when due, then torques [4, 3]."""
+    due = cs.step % config.replan_steps == 0
+    cs = jax.lax.cond(due, lambda c: replan(config, params, c, rs), lambda c: c, cs)
+    return torques(config, params, cs, rs)
