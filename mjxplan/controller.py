@@ -53,6 +53,9 @@ class ControllerConfig:
       jump_lift: flight-phase reference raised by this much above the stance height (m).
       touchdown_weight: state-cost multiplier on knots that contain a touch-down.
       record_lag: achieved contacts are read this long after the scheduled touch-down (s).
+      flight_retraction: in a flight gait, how far the feet are pulled towards the base at
+        mid-flight (m). The base's own rise gives ground clearance; retracting the legs
+        swaps angular momentum with the trunk and pitches it.
     """
 
     gait: Gait
@@ -62,6 +65,7 @@ class ControllerConfig:
     jump_lift: float = 0.03
     touchdown_weight: float = 3.0
     record_lag: float = 0.03
+    flight_retraction: float = 0.0
 
     def __post_init__(self):
         period_steps = self.gait.period / self.physics_dt
@@ -84,9 +88,9 @@ def default_config(gait: str | Gait, **overrides) -> ControllerConfig:
     """The tuned settings for ``gait`` ("jump" or "trot"); keyword overrides replace fields."""
     g = gait_lib.get(gait) if isinstance(gait, str) else gait
     if g.has_flight:
-        base = dict(mpc=mpc.MPCConfig(horizon=25, dt=0.02, iterations=40), replan_steps=10)
+        base = dict(mpc=mpc.MPCConfig(horizon=25, dt=0.02, iterations=10), replan_steps=10)
     else:
-        base = dict(mpc=mpc.MPCConfig(horizon=20, dt=0.03, iterations=40), replan_steps=15)
+        base = dict(mpc=mpc.MPCConfig(horizon=20, dt=0.03, iterations=10), replan_steps=15)
     base.update(overrides)
     return ControllerConfig(gait=g, **base)
 
@@ -116,20 +120,32 @@ def default_params(robot: robot_lib.Robot, mass_scale: float = 1.0,
                    inertia_scale: float = 1.0) -> ControllerParams:
     """Controller parameters for ``robot``; the scales perturb the MPC's model of it."""
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    inertia = _stance_inertia(robot)
     w_state = [100.0, 100.0, 30.0,  300.0, 300.0, 500.0,  2.0, 2.0, 2.0,  10.0, 10.0, 10.0]
     mpc_params = mpc.MPCParams(
         mass=f32(robot.mass * mass_scale),
-        inertia=f32(robot.inertia * inertia_scale),
+        inertia=f32(inertia * inertia_scale),
         mu=f32(0.5),
         f_max=f32(250.0),
         w_state=f32(w_state),
         w_force=f32(1e-3),
     )
-    gains = wbc.WBCGains(swing_kp=f32(2000.0), swing_kd=f32(40.0), stance_kd=f32(0.5))
+    gains = wbc.WBCGains(swing_kp=f32(2000.0), swing_kd=f32(40.0), stance_kd=f32(0.0))
     com_height = robot.nominal_height + robot.com_offset[2] - 0.005
     return ControllerParams(mpc=mpc_params, gains=gains, kin=robot.kin,
                             torque_limit=f32(robot.torque_limit),
                             foot_radius=f32(robot.foot_radius), com_height=f32(com_height))
+
+
+def _stance_inertia(robot: robot_lib.Robot) -> np.ndarray:
+    """The trunk's rotational inertia with four feet on the ground, at the standing pose."""
+    import mujoco
+    d = mujoco.MjData(robot.mj_model)
+    d.qpos[:] = robot_lib.settle_qpos(robot)
+    mujoco.mj_forward(robot.mj_model, d)
+    rs = robot_lib.state_from_mujoco(robot, d)
+    feet = wbc.feet_kinematics(robot.kin, rs, robot.foot_radius)
+    return np.asarray(wbc.stance_inertia(feet, rs))
 
 
 @struct.dataclass
@@ -142,6 +158,7 @@ class ControllerState:
         hook may change ``footholds[c + 1]`` before cycle ``c``.
       liftoff: [4, 3] contact point where each foot left (or stands on) its last foothold.
       liftoff_base: [4, 3] base position at that instant.
+      liftoff_basevel: [4, 3] base velocity at that instant.
       forces: [N, 4, 3] the latest MPC solution (its knot 0 is applied).
       info: diagnostics of the latest solve.
     """
@@ -150,14 +167,14 @@ class ControllerState:
     footholds: jax.Array
     liftoff: jax.Array
     liftoff_base: jax.Array
+    liftoff_basevel: jax.Array
     forces: jax.Array
     info: mpc.SolveInfo
 
 
 def contact_points(params: ControllerParams, rs: RobotState) -> jax.Array:
     """[4, 3] the feet's ground contact points (foot centres minus the radius in z)."""
-    feet = wbc.feet_kinematics(params.kin, rs).pos
-    return feet.at[:, 2].add(-params.foot_radius)
+    return wbc.feet_kinematics(params.kin, rs, params.foot_radius).contact_pos
 
 
 def init(config: ControllerConfig, params: ControllerParams, rs: RobotState,
@@ -168,9 +185,10 @@ def init(config: ControllerConfig, params: ControllerParams, rs: RobotState,
     n = config.mpc.horizon
     contact = jnp.ones((n, 4))
     zero_info = mpc.SolveInfo(cost=jnp.zeros(()), initial_cost=jnp.zeros(()),
-                              lipschitz=jnp.zeros(()), cone_violation=jnp.zeros(()))
+                              residual=jnp.zeros(()), cone_violation=jnp.zeros(()))
     return ControllerState(step=jnp.zeros((), jnp.int32), footholds=footholds, liftoff=feet,
                            liftoff_base=jnp.broadcast_to(rs.pos, (4, 3)),
+                           liftoff_basevel=jnp.broadcast_to(rs.linvel, (4, 3)),
                            forces=mpc.gravity_sharing_forces(contact, params.mpc.mass),
                            info=zero_info)
 
@@ -331,10 +349,11 @@ def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerSt
     n_tr = cs.footholds.shape[0] - 1
     t = cs.step * config.physics_dt
     phase = gait_lib.foot_phase(g, t, n_tr)
-    feet = wbc.feet_kinematics(params.kin, rs)
-    contact_pts = feet.pos.at[:, 2].add(-params.foot_radius)
+    feet = wbc.feet_kinematics(params.kin, rs, params.foot_radius)
+    contact_pts = feet.contact_pos
     liftoff = jnp.where(phase.in_stance[:, None], contact_pts, cs.liftoff)
     liftoff_base = jnp.where(phase.in_stance[:, None], rs.pos, cs.liftoff_base)
+    liftoff_basevel = jnp.where(phase.in_stance[:, None], rs.linvel, cs.liftoff_basevel)
     up = jnp.array([0.0, 0.0, 1.0]) * params.foot_radius
     target = cs.footholds[phase.foothold, jnp.arange(4)] + up
     if g.has_flight:
@@ -346,22 +365,17 @@ def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerSt
                    - 0.5 * mpc.GRAVITY * (t_left**2)[:, None] * jnp.array([0.0, 0.0, 1.0]))
         rel_pos, rel_vel = gait_lib.swing_trajectory(liftoff + up - liftoff_base, target - base_td,
                                                      phase.swing_progress, g.swing_duration,
-                                                     g.step_height)
+                                                     config.flight_retraction,
+                                                     -liftoff_basevel)
         swing_pos, swing_vel = rs.pos + rel_pos, rs.linvel + rel_vel
     else:
         swing_pos, swing_vel = gait_lib.swing_trajectory(liftoff + up, target,
                                                          phase.swing_progress,
                                                          g.swing_duration, g.step_height)
-    # Base accelerations the MPC's knot-0 wrench gives its rigid-body model.
-    f0 = cs.forces[0]
-    base_acc = f0.sum(axis=0) / params.mpc.mass + jnp.array([0.0, 0.0, -mpc.GRAVITY])
-    rz = mpc._rot_z(wbc.quat_to_euler(rs.quat)[2])
-    inertia_w = rz @ params.mpc.inertia @ rz.T
-    ang_acc = jnp.linalg.solve(inertia_w, jnp.cross(contact_pts - rs.com, f0).sum(axis=0))
-    ff = wbc.stance_feedforward(feet, rs, phase.in_stance, base_acc, ang_acc)
-    tau = wbc.leg_torques(feet, rs, phase.in_stance, f0, swing_pos, swing_vel,
-                          params.gains, params.torque_limit, ff)
-    return cs.replace(step=cs.step + 1, liftoff=liftoff, liftoff_base=liftoff_base), tau
+    tau = wbc.leg_torques(feet, rs, phase.in_stance, cs.forces[0], swing_pos, swing_vel,
+                          params.gains, params.torque_limit)
+    return cs.replace(step=cs.step + 1, liftoff=liftoff, liftoff_base=liftoff_base,
+                      liftoff_basevel=liftoff_basevel), tau
 
 
 def step(config: ControllerConfig, params: ControllerParams, cs: ControllerState,

@@ -168,22 +168,29 @@ def smoothstep(s: jax.Array) -> jax.Array:
 
 
 def swing_trajectory(start: jax.Array, end: jax.Array, s: jax.Array, duration: float,
-                     height: float) -> tuple[jax.Array, jax.Array]:
+                     height: float, start_velocity: jax.Array | None = None
+                     ) -> tuple[jax.Array, jax.Array]:
     """Foot position and velocity along a swing from ``start`` to ``end``.
 
     Horizontal and vertical travel follow a minimum-jerk profile; a ``height`` * sin^2(pi s)
-    bump lifts the foot above the straight line. Zero velocity at both ends.
+    bump lifts the foot above the straight line. Zero velocity at the end; at the start zero,
+    or ``start_velocity`` (a decaying ``v0 T s (1 - s)^2`` term is added).
 
     Args:
-      start, end: [..., 3] lift-off and touch-down points (world).
+      start, end: [..., 3] lift-off and touch-down points.
       s: [...] progress in [0, 1].
-      duration: swing duration (s), to turn d/ds into d/dt.
+      duration: swing duration T (s), to turn d/ds into d/dt.
       height: apex of the bump (m).
+      start_velocity: [..., 3] velocity at s = 0, or None for zero.
 
     Returns:
       position [..., 3], velocity [..., 3].
     """
     s = jnp.clip(s, 0.0, 1.0)[..., None]
+    if start_velocity is not None:
+        pos, vel = swing_trajectory(start, end, s[..., 0], duration, height)
+        decay, ddecay = s * (1.0 - s) ** 2, (1.0 - s) * (1.0 - 3.0 * s)
+        return pos + start_velocity * duration * decay, vel + start_velocity * ddecay
     blend = smoothstep(s)
     dblend = 30.0 * s**2 * (1.0 - s) ** 2
     bump = height * jnp.sin(jnp.pi * s) ** 2

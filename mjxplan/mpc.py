@@ -1,4 +1,4 @@
-"""Single-rigid-body MPC over ground-reaction forces, solved by accelerated projected gradient.
+"""Single-rigid-body MPC over ground-reaction forces.
 
 The robot is one rigid body of mass ``m`` and (yaw-rotated) inertia ``I_w`` about its centre of
 mass; the decision variables are the four feet's ground-reaction forces at ``N`` knots of
@@ -10,17 +10,25 @@ semi-implicit Euler per knot ``k``
     theta[k+1] = theta[k] + dt Rz(yaw)^T w[k+1]               (small roll and pitch)
 
 where ``pbar`` is the reference path shifted to start at the measured COM (the moment arms are
-linearised about the measured COM). The state is then an affine function of the forces made of
-cumulative sums, so the quadratic cost
+linearised about the measured COM): ``x[k+1] = A x[k] + B[k] u[k] + d``. The cost is
 
     1/2 sum_k weight[k] |x[k] - x_ref[k]|^2_Q + 1/2 w_force sum_kj |f[k,j] - f_ref[k,j]|^2
 
-(``f_ref``: the forces that produce the reference acceleration, shared among the stance
-feet) has an exact gradient from ``jax.grad`` at O(N) cost, with no condensed Hessian to form. FISTA
-with step ``1/L`` (``L`` from power iteration on the Hessian-vector product) runs a fixed
-number of iterations from a warm start; after every step each force is projected onto its
-friction cone (closed-form second-order-cone projection), capped at ``f_max`` and zeroed where
-the foot is not in contact. Everything is fixed-shape: ``solve`` jits and vmaps.
+with ``f_ref`` the forces that produce the reference acceleration, shared among the stance
+feet. Constraints: each force in its friction cone ``|f_t| <= mu f_z``, ``f_z <= f_max``, zero
+for a foot not in contact.
+
+Two fixed-iteration solvers, both pure JAX (``solve`` jits and vmaps):
+
+- ``"admm"`` (default): ADMM splitting between the dynamics and the cones. Each iteration's
+  primal step is the exact (Gauss-)Newton step of the equality-constrained quadratic problem,
+  computed by a Riccati recursion whose gains are factorised once per solve; the other step
+  projects the forces onto their cones; the scaled dual is the accumulated constraint gap.
+  Insensitive to the poor conditioning of the double-integrator chain.
+- ``"fista"``: accelerated projected gradient with the exact gradient from ``jax.grad`` (the
+  state is a cumulative-sum function of the forces, O(N)) and step ``1/L`` from power
+  iteration. Cheap per iteration, but its first-knot force converges slowly from a cold start
+  (condition numbers ~1e4), so it needs a good warm start.
 
 State layout ``x`` [12]: roll, pitch, yaw, COM position (3), angular velocity (world, 3), COM
 velocity (world, 3). Shape legend: ``N`` knots, ``4`` feet, ``3`` xyz.
@@ -65,14 +73,24 @@ class MPCConfig:
     Attributes:
       horizon: number of knots N.
       dt: knot length (s).
-      iterations: FISTA iterations per solve.
-      power_iterations: power-iteration steps for the step size.
+      iterations: solver iterations per solve.
+      solver: "admm" or "fista".
+      rho: ADMM penalty (on forces in N; scales with the force weight).
+      relaxation: ADMM over-relaxation factor in (0, 2).
+      power_iterations: FISTA's power-iteration steps for the step size.
     """
 
     horizon: int = 25
     dt: float = 0.02
-    iterations: int = 40
+    iterations: int = 20
+    solver: str = "admm"
+    rho: float = 1e-3
+    relaxation: float = 1.6
     power_iterations: int = 12
+
+    def __post_init__(self):
+        if self.solver not in ("admm", "fista"):
+            raise ValueError(f"unknown MPC solver {self.solver!r}; expected 'admm' or 'fista'")
 
 
 @struct.dataclass
@@ -101,14 +119,14 @@ class SolveInfo:
     Attributes:
       cost: cost of the returned forces.
       initial_cost: cost of the (projected) warm start.
-      lipschitz: the step-size constant L used.
+      residual: ADMM primal residual |u - z| at the end (N; 0 for FISTA).
       cone_violation: largest violation of friction cone / force bounds of the returned forces
         (N; 0 up to rounding: the forces are projected).
     """
 
     cost: jax.Array
     initial_cost: jax.Array
-    lipschitz: jax.Array
+    residual: jax.Array
     cone_violation: jax.Array
 
 
@@ -184,7 +202,7 @@ def cost(problem: MPCProblem, params: MPCParams, config: MPCConfig,
     err = x - problem.x_ref[1:]
     state_cost = jnp.sum(problem.knot_weight[:, None] * params.w_state * err**2)
     f_ref = reference_forces(problem, params, config)
-    force_cost = params.w_force * jnp.sum(problem.contact[..., None] * (forces - f_ref) ** 2)
+    force_cost = params.w_force * jnp.sum((forces - f_ref) ** 2)
     return 0.5 * (state_cost + force_cost)
 
 
@@ -227,29 +245,101 @@ def cone_violation(forces: jax.Array, contact: jax.Array, mu: jax.Array,
     return jnp.max(jnp.maximum(jnp.maximum(v_cone, v_cap), v_swing))
 
 
-def solve(problem: MPCProblem, params: MPCParams, config: MPCConfig,
-          warm_start: jax.Array | None = None) -> tuple[jax.Array, jax.Array, SolveInfo]:
-    """Solves the MPC by FISTA with a fixed iteration count.
-
-    Args:
-      problem: the solve's data.
-      params: model and cost parameters.
-      config: static solver settings.
-      warm_start: [N, 4, 3] initial forces (e.g. the previous solution shifted by one knot);
-        default: the gravity-sharing forces.
+def linear_dynamics(problem: MPCProblem, params: MPCParams,
+                    config: MPCConfig) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The per-knot affine dynamics ``x[k+1] = A x[k] + B[k] u[k] + d`` (``u`` = forces [12]).
 
     Returns:
-      forces [N, 4, 3] (world, feasible), the predicted trajectory [N, 12] at knots 1..N, and
-      ``SolveInfo``.
+      A [12, 12], B [N, 12, 12], d [12]; the same model as ``predict``.
     """
-    contact = problem.contact
-    if warm_start is None:
-        warm_start = reference_forces(problem, params, config)
-    proj = lambda f: project_forces(f, contact, params.mu, params.f_max)  # noqa: E731
-    objective = lambda f: cost(problem, params, config, f)                 # noqa: E731
-    grad = jax.grad(objective)
-    mask = (contact > 0)[..., None].astype(jnp.float32)
+    dt = config.dt
+    rz = _rot_z(problem.x0[2])
+    inv_inertia = jnp.linalg.inv(rz @ params.inertia @ rz.T)
+    p_lin = problem.x_ref[:-1, 3:6] - problem.x_ref[0, 3:6] + problem.x0[3:6]
+    lever = problem.feet - p_lin[:, None, :]                                 # [N, 4, 3]
+    c = problem.contact[..., None, None]                                      # [N, 4, 1, 1]
+    d_omega = dt * c * (inv_inertia @ _skew(lever))                          # [N, 4, 3, 3]
+    d_vel = dt * c / params.mass * jnp.eye(3)                                # [N, 4, 3, 3]
+    blocks = jnp.concatenate([dt * (rz.T @ d_omega), dt * d_vel, d_omega, d_vel], axis=-2)
+    b = jnp.swapaxes(blocks, 1, 2).reshape(blocks.shape[0], 12, 12)          # [N, 12, 4*3]
+    eye, zero = jnp.eye(3), jnp.zeros((3, 3))
+    a = jnp.block([[eye, zero, dt * rz.T, zero], [zero, eye, zero, dt * eye],
+                   [zero, zero, eye, zero], [zero, zero, zero, eye]])
+    g = jnp.array([0.0, 0.0, -GRAVITY])
+    d = jnp.concatenate([jnp.zeros(3), dt**2 * g, jnp.zeros(3), dt * g])
+    return a, b, d
 
+
+def _solve_admm(problem: MPCProblem, params: MPCParams, config: MPCConfig,
+                warm_start: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """ADMM with Riccati primal steps. Returns (forces [N, 4, 3], final primal residual)."""
+    n = config.horizon
+    contact = problem.contact
+    a, b, d = linear_dynamics(problem, params, config)
+    q = problem.knot_weight[:, None] * params.w_state                        # [N, 12] (knots 1..N)
+    r_in = params.w_force + config.rho                                       # input Hessian diag
+    u_ref = reference_forces(problem, params, config).reshape(n, 12)
+    x_ref = problem.x_ref[1:]
+
+    # Riccati factorisation, once per solve (the gains do not change across iterations).
+    # The backward carry is the value function of x[k+1] without x[k+1]'s own state cost;
+    # input k drives x[k+1], whose weights are q[k].
+    def factor(p_hat, k_inputs):
+        b_k, q_k = k_inputs
+        p_next = p_hat + jnp.diag(q_k)
+        quu_inv = jnp.linalg.inv(r_in * jnp.eye(12) + b_k.T @ p_next @ b_k)
+        qux = b_k.T @ p_next @ a
+        gain = -quu_inv @ qux
+        return a.T @ p_next @ a + qux.T @ gain, (p_next, qux, gain, quu_inv)
+
+    _, (p_seq, qux_seq, gains, quu_invs) = jax.lax.scan(factor, jnp.zeros((12, 12)), (b, q),
+                                                        reverse=True)
+
+    def primal(z, y):
+        """Minimises the quadratic cost + rho/2 |u - (z - y)|^2 subject to the dynamics."""
+        lin_u = -params.w_force * u_ref - config.rho * (z - y)              # [N, 12]
+
+        def backward(s_hat, k_inputs):
+            b_k, p_next, qux, quu_inv, lin_k, q_k, xr_k = k_inputs
+            h = p_next @ d + s_hat - q_k * xr_k
+            kff = -quu_inv @ (lin_k + b_k.T @ h)
+            return a.T @ h + qux.T @ kff, kff
+
+        _, kffs = jax.lax.scan(backward, jnp.zeros(12),
+                               (b, p_seq, qux_seq, quu_invs, lin_u, q, x_ref), reverse=True)
+
+        def forward(x, k_inputs):
+            b_k, gain, kff = k_inputs
+            u = gain @ x + kff
+            return a @ x + b_k @ u + d, u
+
+        _, u = jax.lax.scan(forward, problem.x0, (b, gains, kffs))
+        return u
+
+    proj = lambda f: project_forces(f.reshape(n, 4, 3), contact, params.mu,  # noqa: E731
+                                    params.f_max).reshape(n, 12)
+    z0 = proj(warm_start.reshape(n, 12))
+
+    def iteration(carry, _):
+        z, y = carry
+        u = primal(z, y)
+        u_relaxed = config.relaxation * u + (1.0 - config.relaxation) * z
+        z_next = proj(u_relaxed + y)
+        y_next = y + u_relaxed - z_next
+        return (z_next, y_next), jnp.linalg.norm(u - z_next)
+
+    (z, _), residuals = jax.lax.scan(iteration, (z0, jnp.zeros_like(z0)), None,
+                                     length=config.iterations)
+    return z.reshape(n, 4, 3), residuals[-1]
+
+
+def _solve_fista(problem: MPCProblem, params: MPCParams, config: MPCConfig,
+                 warm_start: jax.Array) -> jax.Array:
+    """Accelerated projected gradient. Returns forces [N, 4, 3]."""
+    contact = problem.contact
+    proj = lambda f: project_forces(f, contact, params.mu, params.f_max)  # noqa: E731
+    grad = jax.grad(lambda f: cost(problem, params, config, f))
+    mask = (contact > 0)[..., None].astype(jnp.float32)
     # Largest Hessian eigenvalue on the contact subspace: power iteration on H v.
     g0 = grad(jnp.zeros_like(warm_start))
     hvp = lambda v: (grad(v) - g0) * mask                                  # noqa: E731
@@ -263,8 +353,6 @@ def solve(problem: MPCProblem, params: MPCParams, config: MPCConfig,
     v, _ = jax.lax.scan(power, v0, None, length=config.power_iterations)
     lipschitz = 1.2 * jnp.linalg.norm(hvp(v)) + 1e-6
 
-    f0 = proj(warm_start)
-
     def fista(carry, _):
         f, y, tk = carry
         f_next = proj(y - grad(y) / lipschitz)
@@ -272,8 +360,36 @@ def solve(problem: MPCProblem, params: MPCParams, config: MPCConfig,
         y_next = f_next + ((tk - 1.0) / t_next) * (f_next - f)
         return (f_next, y_next, t_next), None
 
+    f0 = proj(warm_start)
     (forces, _, _), _ = jax.lax.scan(fista, (f0, f0, jnp.ones(())), None,
                                      length=config.iterations)
-    info = SolveInfo(cost=objective(forces), initial_cost=objective(f0), lipschitz=lipschitz,
-                     cone_violation=cone_violation(forces, contact, params.mu, params.f_max))
+    return forces
+
+
+def solve(problem: MPCProblem, params: MPCParams, config: MPCConfig,
+          warm_start: jax.Array | None = None) -> tuple[jax.Array, jax.Array, SolveInfo]:
+    """Solves the MPC with a fixed number of iterations of ``config.solver``.
+
+    Args:
+      problem: the solve's data.
+      params: model and cost parameters.
+      config: static solver settings.
+      warm_start: [N, 4, 3] initial forces (e.g. the previous solution shifted by one knot);
+        default: the reference forces.
+
+    Returns:
+      forces [N, 4, 3] (world, feasible), the predicted trajectory [N, 12] at knots 1..N, and
+      ``SolveInfo``.
+    """
+    if warm_start is None:
+        warm_start = reference_forces(problem, params, config)
+    if config.solver == "admm":
+        forces, residual = _solve_admm(problem, params, config, warm_start)
+    else:
+        forces, residual = _solve_fista(problem, params, config, warm_start), jnp.zeros(())
+    initial = project_forces(warm_start, problem.contact, params.mu, params.f_max)
+    info = SolveInfo(cost=cost(problem, params, config, forces),
+                     initial_cost=cost(problem, params, config, initial), residual=residual,
+                     cone_violation=cone_violation(forces, problem.contact, params.mu,
+                                                   params.f_max))
     return forces, predict(problem, params, config, forces), info

@@ -245,6 +245,21 @@ def foot_jacobians(kin: LegKinematics, q: jax.Array) -> jax.Array:
     return jax.vmap(jac)(q, kin.hip, kin.thigh, kin.calf, kin.foot)
 
 
+def calf_angular_jacobians(q: jax.Array) -> jax.Array:
+    """Per-leg d(calf angular velocity) / dq in the base frame.
+
+    Args:
+      q: [4, 3] joint angles.
+
+    Returns:
+      [4, 3, 3]: columns are the hip (x), thigh and calf (y after abduction) axes.
+    """
+    def one(q_leg):
+        y_axis = _rot_x(q_leg[0]) @ jnp.array([0.0, 1.0, 0.0])
+        return jnp.stack([jnp.array([1.0, 0.0, 0.0]), y_axis, y_axis], axis=-1)
+    return jax.vmap(one)(q)
+
+
 def leg_inverse_kinematics(p: jax.Array, hip: jax.Array, thigh: jax.Array, calf: jax.Array,
                            foot: jax.Array, q_min: jax.Array, q_max: jax.Array,
                            tol: float = 1e-6) -> tuple[jax.Array, jax.Array]:
@@ -317,6 +332,43 @@ def inverse_kinematics(kin: LegKinematics, p: jax.Array) -> tuple[jax.Array, jax
     """
     return jax.vmap(leg_inverse_kinematics)(p, kin.hip, kin.thigh, kin.calf, kin.foot,
                                              kin.q_min, kin.q_max)
+
+
+@struct.dataclass
+class RobotState:
+    """What the controller reads from a simulator or a robot, every physics step.
+
+    Attributes:
+      pos: [3] base (trunk frame origin) position, world.
+      quat: [4] base orientation, quaternion w, x, y, z.
+      linvel: [3] base origin linear velocity, world axes.
+      angvel: [3] base angular velocity, world axes.
+      q: [4, 3] leg joint angles.
+      dq: [4, 3] leg joint velocities.
+      com: [3] whole-robot centre of mass, world.
+      foot_contact: [4] bool, True where the foot touches the ground.
+      mass_matrix: [18, 18] joint-space inertia matrix, dofs ordered base linear (world axes),
+        base angular (base axes), then the legs' joints (FL hip, thigh, calf, FR ..., RR calf).
+      bias: [18] generalized forces other than actuation and contact that the motors must
+        overcome: gravity, Coriolis and passive (MuJoCo's ``qfrc_bias - qfrc_passive``), same
+        dof order.
+    """
+
+    pos: jax.Array
+    quat: jax.Array
+    linvel: jax.Array
+    angvel: jax.Array
+    q: jax.Array
+    dq: jax.Array
+    com: jax.Array
+    foot_contact: jax.Array
+    mass_matrix: jax.Array
+    bias: jax.Array
+
+    @property
+    def leg_bias(self) -> jax.Array:
+        """[4, 3] the leg joints' bias forces."""
+        return self.bias[6:].reshape(4, 3)
 
 
 # --------------------------------------------------------------------------------------------
@@ -445,6 +497,90 @@ def joint_pd_torques(q: jax.Array, dq: jax.Array, q_ref: jax.Array, kp: float, k
     """
     tau = kp * (q_ref - q) - kd * dq
     return jnp.clip(tau, -torque_limit, torque_limit)
+
+
+# --------------------------------------------------------------------------------------------
+# Simulator adapters and the standing pose.
+
+#: Joint PD gains of the physics-only baseline that holds the robot up (N m / rad, N m s / rad).
+HOLD_KP = 80.0
+HOLD_KD = 2.0
+
+
+def controller_dofs(robot: Robot) -> np.ndarray:
+    """[18] dof indices in the order ``RobotState`` documents (base linear, angular, legs)."""
+    base = np.arange(robot.ids.qvel_base, robot.ids.qvel_base + 6)
+    return np.concatenate([base, robot.ids.joint_dof.ravel()])
+
+
+def state_from_mjx(robot: Robot, d: mjx.Data, foot_contact: jax.Array) -> RobotState:
+    """The controller's view of an MJX data (one robot); ``foot_contact`` [4] from the caller."""
+    ids = robot.ids
+    quat = d.qpos[ids.qpos_base + 3:ids.qpos_base + 7]
+    dofs = controller_dofs(robot)
+    return RobotState(
+        pos=d.qpos[ids.qpos_base:ids.qpos_base + 3],
+        quat=quat,
+        linvel=d.qvel[ids.qvel_base:ids.qvel_base + 3],
+        angvel=d.xmat[ids.base_body] @ d.qvel[ids.qvel_base + 3:ids.qvel_base + 6],
+        q=d.qpos[ids.joint_qpos],
+        dq=d.qvel[ids.joint_dof],
+        com=d.subtree_com[ids.base_body],
+        foot_contact=foot_contact,
+        mass_matrix=mjx.full_m(robot.mjx_model, d)[dofs][:, dofs],
+        bias=(d.qfrc_bias - d.qfrc_passive)[dofs],
+    )
+
+
+def state_from_mujoco(robot: Robot, d: mujoco.MjData) -> RobotState:
+    """The controller's view of a MuJoCo C data (after ``mj_forward`` or ``mj_step``)."""
+    m, ids = robot.mj_model, robot.ids
+    full = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, full)
+    dofs = controller_dofs(robot)
+    touching = np.zeros(4, bool)
+    for c in d.contact[:d.ncon]:
+        if c.dist < 0:
+            touching |= (ids.foot_geom == c.geom1) | (ids.foot_geom == c.geom2)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    b = ids.qvel_base
+    return RobotState(
+        pos=f32(d.qpos[ids.qpos_base:ids.qpos_base + 3]),
+        quat=f32(d.qpos[ids.qpos_base + 3:ids.qpos_base + 7]),
+        linvel=f32(d.qvel[b:b + 3]),
+        angvel=f32(d.xmat[ids.base_body].reshape(3, 3) @ d.qvel[b + 3:b + 6]),
+        q=f32(d.qpos[ids.joint_qpos]),
+        dq=f32(d.qvel[ids.joint_dof]),
+        com=f32(d.subtree_com[ids.base_body]),
+        foot_contact=jnp.asarray(touching),
+        mass_matrix=f32(full[dofs][:, dofs]),
+        bias=f32((d.qfrc_bias - d.qfrc_passive)[dofs]),
+    )
+
+
+_SETTLED: dict[tuple[int, float], np.ndarray] = {}
+
+
+def settle_qpos(robot: Robot, seconds: float = 1.0) -> np.ndarray:
+    """The home pose after ``seconds`` of PD hold in MuJoCo C (feet loaded, at rest)."""
+    key = (id(robot.mj_model), seconds)
+    if key not in _SETTLED:
+        _SETTLED[key] = _settle(robot, seconds)
+    return _SETTLED[key].copy()
+
+
+def _settle(robot: Robot, seconds: float) -> np.ndarray:
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.home_qpos
+    for _ in range(int(round(seconds / m.opt.timestep))):
+        tau = joint_pd_torques(
+            d.qpos[robot.ids.joint_qpos], d.qvel[robot.ids.joint_dof],
+            robot.home_qpos[robot.ids.joint_qpos], HOLD_KP, HOLD_KD, robot.torque_limit)
+        d.ctrl[:] = robot.ctrl_from_leg_torques(np.asarray(tau))
+        mujoco.mj_step(m, d)
+    return d.qpos.copy()
+
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,9 +34,7 @@ from mjxplan import robot as robot_lib
 from mjxplan import wbc
 from mjxplan.robot import Robot, mjx
 
-#: Joint PD gains of the physics-only baseline (N m / rad, N m s / rad).
-HOLD_KP = 80.0
-HOLD_KD = 2.0
+from mjxplan.robot import HOLD_KD, HOLD_KP, settle_qpos  # noqa: E402  (used and re-exported)
 
 
 def init_data(robot: Robot, qpos: jax.Array | None = None,
@@ -88,61 +86,13 @@ def pd_hold(robot: Robot, d: mjx.Data, n_steps: int, kp: float = HOLD_KP,
     return jax.lax.scan(body, d, None, length=n_steps)
 
 
-_SETTLED: dict[tuple[int, float], np.ndarray] = {}
-
-
-def settle_qpos(robot: Robot, seconds: float = 1.0) -> np.ndarray:
-    """The home pose after ``seconds`` of PD hold in MuJoCo C (feet loaded, at rest)."""
-    key = (id(robot.mj_model), seconds)
-    if key not in _SETTLED:
-        _SETTLED[key] = _settle(robot, seconds)
-    return _SETTLED[key].copy()
-
-
-def _settle(robot: Robot, seconds: float) -> np.ndarray:
-    import mujoco
-    m = robot.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:] = robot.home_qpos
-    for _ in range(int(round(seconds / m.opt.timestep))):
-        tau = robot_lib.joint_pd_torques(
-            d.qpos[robot.ids.joint_qpos], d.qvel[robot.ids.joint_dof],
-            robot.home_qpos[robot.ids.joint_qpos], HOLD_KP, HOLD_KD, robot.torque_limit)
-        d.ctrl[:] = robot.ctrl_from_leg_torques(np.asarray(tau))
-        mujoco.mj_step(m, d)
-    return d.qpos.copy()
-
-
 # --------------------------------------------------------------------------------------------
 # Contact-plan rollouts.
 
 
 def robot_state(robot: Robot, d: mjx.Data) -> wbc.RobotState:
     """The controller's view of an MJX data (one robot)."""
-    ids = robot.ids
-    quat = d.qpos[ids.qpos_base + 3:ids.qpos_base + 7]
-    rot = wbc.quat_to_mat(quat)
-    foot_contact = _geom_touching(robot, d, robot.ids.foot_geom)
-    dofs = _controller_dofs(robot)
-    mass_matrix = mjx.full_m(robot.mjx_model, d)[dofs][:, dofs]
-    return wbc.RobotState(
-        pos=d.qpos[ids.qpos_base:ids.qpos_base + 3],
-        quat=quat,
-        linvel=d.qvel[ids.qvel_base:ids.qvel_base + 3],
-        angvel=rot @ d.qvel[ids.qvel_base + 3:ids.qvel_base + 6],   # free joint: local axes
-        q=d.qpos[ids.joint_qpos],
-        dq=d.qvel[ids.joint_dof],
-        com=d.subtree_com[ids.base_body],
-        leg_bias=d.qfrc_bias[ids.joint_dof],
-        foot_contact=foot_contact,
-        mass_matrix=mass_matrix,
-    )
-
-
-def _controller_dofs(robot: Robot) -> np.ndarray:
-    """[18] dof indices in the order ``wbc.RobotState.mass_matrix`` documents."""
-    base = np.arange(robot.ids.qvel_base, robot.ids.qvel_base + 6)
-    return np.concatenate([base, robot.ids.joint_dof.ravel()])
+    return robot_lib.state_from_mjx(robot, d, _geom_touching(robot, d, robot.ids.foot_geom))
 
 
 def _geom_touching(robot: Robot, d: mjx.Data, geoms: np.ndarray) -> jax.Array:
