@@ -33,6 +33,9 @@ def machine() -> str:
 
 
 def commit() -> str:
+    """The git commit measured (``MJXPLAN_COMMIT`` overrides, for copies without .git)."""
+    if os.environ.get("MJXPLAN_COMMIT"):
+        return os.environ["MJXPLAN_COMMIT"]
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
                              capture_output=True, text=True).stdout.strip()
