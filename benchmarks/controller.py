@@ -11,6 +11,8 @@ Sections (each appends its table to BENCHMARKS.md):
   the MPC's mass and inertia off by -10 % and +10 %; and plans that keep the feet in place.
 - envelope: success and contact error for constant steps, forward 0-0.35 m x lateral 0-0.15 m,
   per gait; a PNG (``--envelope-png``) and a table.
+- pictures: a top-down picture of one random plan per gait (targets, achieved contacts, base
+  path) under ``--pictures-dir``.
 - throughput: controller-in-the-loop steps/s over physics-only steps/s (a joint PD holding the
   robot up), same model, batch and run; transitions/s; compile time apart.
 """
@@ -155,9 +157,24 @@ def throughput(go2, batch: int, gait: str, transitions: int) -> None:
                               f"{cfg.controller.mpc.iterations} FISTA iterations."))
 
 
+def pictures(go2, seed: int, out_dir: str) -> None:
+    """Top-down pictures of one random 10-transition plan per gait (docs/controller_GAIT.png)."""
+    from mjxplan import viz
+    for gait in GAITS:
+        cfg = rollout.default_rollout_config(gait)
+        params = ctrl.default_params(go2)
+        feet = rollout.start_feet(go2, params)
+        plan = rollout.random_plans(jax.random.key(seed), feet, 1, 10)[0]
+        tr = jax.jit(lambda p: rollout.rollout(go2, cfg, params, p))(plan)
+        path = f"{out_dir}/controller_{gait}.png"
+        viz.rollout_topdown_png(path, tr, title=f"{gait}, random plan (seed {seed})")
+        print(f"wrote {path}")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--sections", default="accuracy,envelope,throughput")
+    p.add_argument("--sections", default="accuracy,envelope,throughput,pictures")
+    p.add_argument("--pictures-dir", default="docs")
     p.add_argument("--plans", type=int, default=256)
     p.add_argument("--transitions", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
@@ -172,6 +189,8 @@ def main(argv=None) -> None:
         accuracy(go2, args.plans, args.transitions, args.seed)
     if "envelope" in sections:
         envelope(go2, args.envelope_png, args.envelope_reps, args.seed)
+    if "pictures" in sections:
+        pictures(go2, args.seed, args.pictures_dir)
     if "throughput" in sections:
         for gait in args.throughput_gaits.split(","):
             for b in args.batch:

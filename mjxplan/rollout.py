@@ -284,20 +284,9 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
     states_all = jax.tree.map(lambda s, f: jnp.concatenate([s, f[None]], axis=0),
                               states, final_state)
     achieved = carry.achieved[1:]
-    # The last foothold's slip runs until the end of the settle phase.
-    lifted = carry.lifted[1:]
-    err_h = jnp.linalg.norm((achieved - targets)[..., :2], axis=-1)
-    err_3d = jnp.linalg.norm(achieved - targets, axis=-1)
-    slip = jnp.linalg.norm((lifted - achieved)[..., :2], axis=-1)
-    # A failure in a cycle persists: later cycles of a fallen or frozen robot fail too.
-    collision = flags.collision[:n_tr]
-    fallen = jnp.cumsum(flags.fallen[:n_tr]) > 0
-    nonfinite = jnp.cumsum(flags.nonfinite[:n_tr]) > 0
-    # Settle-phase failures count against the last transition.
-    last_fail = jnp.any(flags.collision[n_tr:] | flags.fallen[n_tr:] | flags.nonfinite[n_tr:])
-    success = (~collision & ~fallen & ~nonfinite & jnp.all(err_3d <= config.e_max, axis=-1)
-               & ~bad_plan)
-    success = success.at[-1].set(success[-1] & ~last_fail)
+    out = transition_outcome(config, targets, achieved, carry.lifted[1:], flags.collision,
+                             flags.fallen, flags.nonfinite, bad_plan)
+    err_h, slip, collision, fallen, nonfinite, success = out
     clean = _sanitize
     return Transitions(
         state_before=jax.tree.map(lambda s: clean(s[:n_tr]), states_all),
@@ -313,6 +302,134 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
         nonfinite=nonfinite,
         success=success,
         peak_torque_ratio=clean(flags.torque_ratio[:n_tr]),
+    )
+
+
+def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.Array,
+                       lifted: jax.Array, cycle_collision: jax.Array, cycle_fallen: jax.Array,
+                       cycle_nonfinite: jax.Array, bad_plan: jax.Array):
+    """Per-transition errors and success flags from a rollout's records.
+
+    Args:
+      targets, achieved, lifted: [T, 4, 3] plan targets, contact points after touch-down and
+        at the next lift-off (or the end of the settle phase).
+      cycle_collision, cycle_fallen, cycle_nonfinite: [T + settle] flags per simulated cycle.
+      bad_plan: [T] True where the plan's targets were not finite.
+
+    Returns:
+      contact error [T, 4], slip [T, 4], collision [T], fallen [T], nonfinite [T], success [T].
+      A fall or a NaN persists (later transitions fail too); failures during the settle phase
+      count against the last transition.
+    """
+    n_tr = targets.shape[0]
+    err_h = jnp.linalg.norm((achieved - targets)[..., :2], axis=-1)
+    err_3d = jnp.linalg.norm(achieved - targets, axis=-1)
+    slip = jnp.linalg.norm((lifted - achieved)[..., :2], axis=-1)
+    collision = jnp.asarray(cycle_collision[:n_tr])
+    fallen = jnp.cumsum(cycle_fallen[:n_tr]) > 0
+    nonfinite = jnp.cumsum(cycle_nonfinite[:n_tr]) > 0
+    settle_fail = jnp.any(jnp.asarray(cycle_collision[n_tr:]) | jnp.asarray(cycle_fallen[n_tr:])
+                          | jnp.asarray(cycle_nonfinite[n_tr:]))
+    success = (~collision & ~fallen & ~nonfinite & jnp.all(err_3d <= config.e_max, axis=-1)
+               & ~bad_plan)
+    success = success.at[-1].set(success[-1] & ~settle_fail)
+    return err_h, slip, collision, fallen, nonfinite, success
+
+
+def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
+                   plan: np.ndarray, qpos: np.ndarray | None = None,
+                   qvel: np.ndarray | None = None) -> Transitions:
+    """``rollout`` in MuJoCo C: the step-at-a-time controller drives ``mujoco.mj_step``.
+
+    The same controller code and the same records and success tests as the MJX rollout; the
+    physics is MuJoCo's C engine (float64). Slow (a Python loop); for checks and single runs.
+
+    Args:
+      plan: [T, 4, 3] targets (world contact points).
+
+    Returns:
+      ``Transitions`` with arrays ``[T, ...]``.
+    """
+    import mujoco
+
+    cc = config.controller
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = settle_qpos(robot) if qpos is None else qpos
+    if qvel is not None:
+        d.qvel[:] = qvel
+    mujoco.mj_forward(m, d)
+    plan = np.asarray(plan, np.float32)
+    n_tr = plan.shape[0]
+    bad_plan = ~np.all(np.isfinite(plan), axis=(-1, -2))
+    targets = np.asarray(_sanitize(jnp.asarray(plan)))
+    rs = robot_lib.state_from_mujoco(robot, d)
+    cs = ctrl.init(cc, params, rs, jnp.asarray(targets))
+    step = jax.jit(lambda cs, rs: ctrl.step(cc, params, cs, rs))
+    contact_points = jax.jit(lambda rs: ctrl.contact_points(params, rs))
+    feet0 = np.asarray(contact_points(rs))
+    achieved = np.broadcast_to(feet0, (n_tr + 1, 4, 3)).copy()
+    lifted = achieved.copy()
+    td_steps = np.round(cc.gait.touchdown * cc.period_steps).astype(int)
+    lag = int(round(cc.record_lag / cc.physics_dt))
+    n_cycles = n_tr + config.settle_cycles
+    flags = np.zeros((3, n_cycles), bool)                              # collision, fall, nan
+    peak = np.zeros((n_cycles, 4, 3))
+    states, feet_before = [], []
+    body = set(robot.ids.body_collision_geoms.tolist())
+    limit = robot.torque_limit
+    for c in range(n_cycles):
+        states.append(rs)
+        feet_before.append(np.asarray(contact_points(rs)))
+        for _ in range(cc.period_steps):
+            k = int(cs.step)
+            phase = gait_lib.foot_phase(cc.gait, k * cc.physics_dt, n_tr)
+            n = np.asarray(phase.foothold)
+            stance = np.asarray(phase.in_stance)
+            pts = np.asarray(contact_points(rs))
+            record = stance & (n >= 1) & (k == (n - 1) * cc.period_steps + td_steps + lag)
+            achieved[n[record], np.where(record)[0]] = pts[record]
+            lifted[n[stance], np.where(stance)[0]] = pts[stance]
+            up = wbc.quat_to_mat(rs.quat)[2, 2]
+            stand_z = np.asarray(cs.footholds)[n, np.arange(4), 2].mean()
+            flags[1, c] |= bool(rs.pos[2] - stand_z < config.min_base_height
+                                or up < np.cos(config.max_tilt))
+            cs, tau = step(cs, rs)
+            tau = np.nan_to_num(np.asarray(tau))
+            peak[c] = np.maximum(peak[c], np.abs(tau) / limit)
+            d.ctrl[:] = robot.ctrl_from_leg_torques(tau)
+            mujoco.mj_step(m, d)
+            if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+                flags[2, c:] = True
+                break
+            flags[0, c] |= any(con.dist < 0 and (con.geom1 in body or con.geom2 in body)
+                               for con in d.contact[:d.ncon])
+            rs = robot_lib.state_from_mujoco(robot, d)
+        if flags[2, c]:
+            break
+    while len(states) < n_cycles:                                        # after a NaN
+        states.append(states[-1])
+        feet_before.append(feet_before[-1])
+    states.append(rs)
+    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)       # noqa: E731
+    err_h, slip, collision, fallen, nonfinite, success = transition_outcome(
+        config, jnp.asarray(targets), jnp.asarray(achieved[1:]), jnp.asarray(lifted[1:]),
+        flags[0], flags[1], flags[2], jnp.asarray(bad_plan))
+    all_states = stack(states)
+    return Transitions(
+        state_before=jax.tree.map(lambda s: s[:n_tr], all_states),
+        state_after=jax.tree.map(lambda s: s[1:n_tr + 1], all_states),
+        feet_before=jnp.asarray(np.stack(feet_before)[:n_tr]),
+        targets=jnp.asarray(targets),
+        commanded=cs.footholds[1:],
+        achieved=jnp.asarray(achieved[1:]),
+        contact_error=err_h,
+        slip=slip,
+        collision=collision,
+        fallen=fallen,
+        nonfinite=nonfinite,
+        success=success,
+        peak_torque_ratio=jnp.asarray(peak[:n_tr]),
     )
 
 
