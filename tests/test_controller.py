@@ -94,7 +94,9 @@ def standing(go2):
 
 def test_standing_solve_carries_the_weight_inside_the_cone(go2, standing):
     cfg, params, rs, cs = standing
-    problem = ctrl.mpc_problem(cfg, params, cs, rs)
+    # Put the COM exactly at its reference, so that the solve only has to hold it there.
+    lift = ctrl.mpc_problem(cfg, params, cs, rs).x_ref[0, 3:6] - rs.com
+    problem = ctrl.mpc_problem(cfg, params, cs, rs.replace(pos=rs.pos + lift, com=rs.com + lift))
     # From plain user code: jit(vmap(solve)) over a batch of two problems.
     batch = jax.tree.map(lambda x: jnp.stack([x, x]), problem)
     solve = jax.jit(jax.vmap(lambda p: mpc.solve(p, params.mpc, cfg.mpc)))
