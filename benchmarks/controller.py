@@ -154,7 +154,7 @@ def throughput(go2, batch: int, gait: str, transitions: int) -> None:
                         notes=f"{transitions}-transition random plans + {cfg.settle_cycles} "
                               "settle cycle; MPC re-plans every "
                               f"{cfg.controller.replan_steps} steps with "
-                              f"{cfg.controller.mpc.iterations} FISTA iterations."))
+                              f"{cfg.controller.mpc.iterations} {cfg.controller.mpc.solver.upper()} iterations."))
 
 
 def pictures(go2, seed: int, out_dir: str) -> None:
