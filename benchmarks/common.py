@@ -33,7 +33,12 @@ def machine() -> str:
 
 
 def commit() -> str:
-    """The git commit measured (``MJXPLAN_COMMIT`` overrides, for copies without .git)."""
+    """The git commit measured, read when the benchmark started (``MJXPLAN_COMMIT`` overrides,
+    for copies of the tree without .git)."""
+    return _COMMIT
+
+
+def _read_commit() -> str:
     if os.environ.get("MJXPLAN_COMMIT"):
         return os.environ["MJXPLAN_COMMIT"]
     try:
@@ -83,3 +88,6 @@ def append(title: str, header: list[str], rows: list[list], notes: str = "",
     with path.open("a") as f:
         f.write(text)
     return text
+
+
+_COMMIT = _read_commit()
