@@ -130,7 +130,8 @@ class SolveInfo:
     cone_violation: jax.Array
 
 
-def _skew(v: jax.Array) -> jax.Array:
+def skew(v: jax.Array) -> jax.Array:
+    """[..., 3] -> [..., 3, 3] cross-product matrices: skew(a) @ b = a x b."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     o = jnp.zeros_like(x)
     return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1),
@@ -258,7 +259,7 @@ def linear_dynamics(problem: MPCProblem, params: MPCParams,
     p_lin = problem.x_ref[:-1, 3:6] - problem.x_ref[0, 3:6] + problem.x0[3:6]
     lever = problem.feet - p_lin[:, None, :]                                 # [N, 4, 3]
     c = problem.contact[..., None, None]                                      # [N, 4, 1, 1]
-    d_omega = dt * c * (inv_inertia @ _skew(lever))                          # [N, 4, 3, 3]
+    d_omega = dt * c * (inv_inertia @ skew(lever))                          # [N, 4, 3, 3]
     d_vel = dt * c / params.mass * jnp.eye(3)                                # [N, 4, 3, 3]
     blocks = jnp.concatenate([dt * (rz.T @ d_omega), dt * d_vel, d_omega, d_vel], axis=-2)
     b = jnp.swapaxes(blocks, 1, 2).reshape(blocks.shape[0], 12, 12)          # [N, 12, 4*3]

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from mjxplan import robot as robot_lib
+from mjxplan.mpc import skew
 from mjxplan.robot import RobotState
 
 
@@ -75,7 +76,7 @@ def feet_kinematics(kin: robot_lib.LegKinematics, rs: RobotState,
     ang_w = jnp.einsum("ab,lbj->laj", rot, robot_lib.calf_angular_jacobians(rs.q))
     down = jnp.array([0.0, 0.0, -1.0]) * foot_radius
     # v(contact) = v(centre) + w_calf x down = v(centre) - [down]x w_calf.
-    contact_jac = jac_w - _skew(down) @ ang_w
+    contact_jac = jac_w - skew(down) @ ang_w
     pos = rs.pos + rel_w
     return FeetKinematics(pos=pos, vel=vel, jac=jac_w, contact_pos=pos + down,
                           contact_jac=contact_jac)
@@ -105,7 +106,7 @@ def _stance_dynamics(feet: FeetKinematics, rs: RobotState, stance: jax.Array,
     f = jnp.where(stance[:, None], forces, 0.0)
     # Foot acceleration from base acceleration: a_lin - [rel]x R alpha_local  -> [4, 3, 6].
     foot_from_base = jnp.concatenate(
-        [jnp.broadcast_to(jnp.eye(3), (4, 3, 3)), -_skew(rel) @ rot], axis=-1)
+        [jnp.broadcast_to(jnp.eye(3), (4, 3, 3)), -skew(rel) @ rot], axis=-1)
     jt = jnp.swapaxes(feet.contact_jac, -1, -2)
     normal = jt @ feet.contact_jac + 1e-6 * jnp.eye(3)
     legs_from_base = -jnp.linalg.solve(normal, jt @ foot_from_base)     # [4, 3, 6]
@@ -149,7 +150,7 @@ def stance_inertia(feet: FeetKinematics, rs: RobotState) -> jax.Array:
     def response(torque):
         # Least-norm forces with zero sum and moment ``torque`` about the COM.
         a = jnp.concatenate([jnp.tile(jnp.eye(3), (1, 4)),
-                             jnp.concatenate([_skew(lever[j]) for j in range(4)], axis=1)])
+                             jnp.concatenate([skew(lever[j]) for j in range(4)], axis=1)])
         f = jnp.linalg.pinv(a) @ jnp.concatenate([jnp.zeros(3), torque])
         base_acc, _, _ = _stance_dynamics(feet, no_bias, stance, f.reshape(4, 3))
         return rot @ base_acc[3:]
@@ -157,13 +158,6 @@ def stance_inertia(feet: FeetKinematics, rs: RobotState) -> jax.Array:
     acc = jax.vmap(response)(jnp.eye(3)).T                               # columns per torque
     inertia = jnp.linalg.inv(acc)
     return 0.5 * (inertia + inertia.T)
-
-
-def _skew(v: jax.Array) -> jax.Array:
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = jnp.zeros_like(x)
-    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1),
-                      jnp.stack([-y, x, o], -1)], -2)
 
 
 def leg_torques(feet: FeetKinematics, rs: RobotState, stance: jax.Array, forces: jax.Array,
