@@ -20,6 +20,7 @@ Sections (each appends its table to BENCHMARKS.md):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -55,10 +56,25 @@ def _summarize(tr) -> dict:
                 torque=np.asarray(tr.peak_torque_ratio).max(axis=(0, 1, 2)))
 
 
+#: Controller overrides from the command line (``--replan-steps``, ``--mpc-iterations``).
+OVERRIDES: dict = {}
+
+
+def _config(gait: str) -> rollout.RolloutConfig:
+    """The default rollout config of ``gait`` with the command line's overrides applied."""
+    cfg = rollout.default_rollout_config(gait)
+    c = cfg.controller
+    if "replan_steps" in OVERRIDES:
+        c = dataclasses.replace(c, replan_steps=OVERRIDES["replan_steps"])
+    if "iterations" in OVERRIDES:
+        c = dataclasses.replace(c, mpc=dataclasses.replace(c.mpc, iterations=OVERRIDES["iterations"]))
+    return dataclasses.replace(cfg, controller=c)
+
+
 def accuracy(go2, n_plans: int, n_transitions: int, seed: int) -> None:
     rows = []
     for gait in GAITS:
-        cfg = rollout.default_rollout_config(gait)
+        cfg = _config(gait)
         run = _batched_rollout(go2, cfg)
         params = ctrl.default_params(go2)
         feet = rollout.start_feet(go2, params)
@@ -132,7 +148,7 @@ def envelope(go2, png: str | None, n_rep: int, seed: int) -> None:
 
 
 def throughput(go2, batch: int, gait: str, transitions: int) -> None:
-    cfg = rollout.default_rollout_config(gait)
+    cfg = _config(gait)
     params = ctrl.default_params(go2)
     feet = rollout.start_feet(go2, params)
     plans = rollout.random_plans(jax.random.key(0), feet, batch, transitions)
@@ -182,7 +198,15 @@ def main(argv=None) -> None:
     p.add_argument("--envelope-png", default="docs/controller_envelope.png")
     p.add_argument("--batch", type=int, nargs="+", default=[512])
     p.add_argument("--throughput-gaits", default="jump,trot")
+    p.add_argument("--throughput-transitions", type=int, default=10,
+                   help="transitions per plan in the throughput section (plus one settle cycle)")
+    p.add_argument("--replan-steps", type=int, help="override the gaits' MPC re-plan interval")
+    p.add_argument("--mpc-iterations", type=int, help="override the MPC iteration count")
     args = p.parse_args(argv)
+    if args.replan_steps:
+        OVERRIDES["replan_steps"] = args.replan_steps
+    if args.mpc_iterations:
+        OVERRIDES["iterations"] = args.mpc_iterations
     go2 = robot_lib.load()
     sections = args.sections.split(",")
     if "accuracy" in sections:
@@ -194,7 +218,7 @@ def main(argv=None) -> None:
     if "throughput" in sections:
         for gait in args.throughput_gaits.split(","):
             for b in args.batch:
-                throughput(go2, b, gait, 4)
+                throughput(go2, b, gait, args.throughput_transitions)
 
 
 if __name__ == "__main__":
