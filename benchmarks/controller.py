@@ -71,6 +71,16 @@ def _config(gait: str) -> rollout.RolloutConfig:
     return dataclasses.replace(cfg, controller=c)
 
 
+def _config_note() -> str:
+    parts = []
+    for gait in GAITS:
+        c = _config(gait).controller
+        parts.append(f"{gait}: MPC re-plans every {c.replan_steps} steps, horizon {c.mpc.horizon} "
+                     f"x {c.mpc.dt * 1000:.0f} ms, {c.mpc.iterations} {c.mpc.solver.upper()} "
+                     "iterations")
+    return "Controller: " + "; ".join(parts) + "."
+
+
 def accuracy(go2, n_plans: int, n_transitions: int, seed: int) -> None:
     rows = []
     for gait in GAITS:
@@ -102,7 +112,7 @@ def accuracy(go2, n_plans: int, n_transitions: int, seed: int) -> None:
         notes="Random plans: forward 0.10-0.20 m, lateral +-0.05 m per transition, per-foot "
               "perturbation +-3 cm, target height +-2 cm. Contact error: horizontal distance "
               "target to foot 30 ms after scheduled touch-down, over successful transitions. "
-              "Slip: foot motion from then until lift-off."))
+              "Slip: foot motion from then until lift-off. " + _config_note()))
 
 
 def envelope(go2, png: str | None, n_rep: int, seed: int) -> None:
