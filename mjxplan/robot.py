@@ -52,15 +52,47 @@ def assets_dir() -> Path:
     raise FileNotFoundError(f"mjxplan assets not found next to {here}")
 
 
-def load_mj_model(scene: str = "flat") -> mujoco.MjModel:
+#: Stone scenes: stones are world boxes of contype bit 2, which only the feet and shanks have in
+#: their conaffinity (the trunk meets the floor only: a trunk low enough to touch a stone has
+#: fallen anyway). MJX's broad phase then keeps, per geom-type group (feet-stones,
+#: shanks-stones), only the ``STONE_PAIRS`` closest pairs by bounding sphere.
+STONE_CONTYPE = 2
+STONE_PAIRS = 8
+
+
+def load_mj_model(scene: str = "flat", num_stones: int = 0) -> mujoco.MjModel:
     """Loads the Go2 scene as a MuJoCo C model.
 
     Args:
       scene: one of ``SCENES``.
+      num_stones: S > 0 adds S box stones (``stone_0`` ... ``stone_{S-1}``), parked far below
+        the floor; ``terrain.world_model`` places and sizes them per terrain.
     """
     if scene not in SCENES:
         raise ValueError(f"unknown scene {scene!r}; expected one of {', '.join(SCENES)}")
-    return mujoco.MjModel.from_xml_path(str(assets_dir() / "go2" / f"scene_{scene}.xml"))
+    path = str(assets_dir() / "go2" / f"scene_{scene}.xml")
+    if num_stones <= 0:
+        return mujoco.MjModel.from_xml_path(path)
+    spec = mujoco.MjSpec.from_file(path)
+    touching = {f"{leg}_{part}" for leg in LEGS for part in ("foot", "shank")}
+    floor = None
+    for g in spec.geoms:
+        if g.name in touching:
+            g.conaffinity |= STONE_CONTYPE
+        if g.name == "floor":
+            floor = g
+    for i in range(num_stones):
+        g = spec.worldbody.add_geom()
+        g.name = f"stone_{i}"
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = [0.05, 0.05, 0.1]
+        g.pos = [0.0, 0.0, -100.0 - i]
+        g.contype, g.conaffinity = STONE_CONTYPE, 0
+        if floor is not None:
+            g.friction, g.solref = floor.friction, floor.solref
+        g.rgba = [0.55, 0.5, 0.45, 1.0]
+    spec.add_numeric(name="max_geom_pairs", data=[STONE_PAIRS])
+    return spec.compile()
 
 
 @struct.dataclass
@@ -101,6 +133,7 @@ class RobotIds:
       collision_geoms: ids of every robot geom that can touch the world.
       body_collision_geoms: those among them that are not feet (a touch by one is a collision).
       floor_geom: id of the floor plane (-1 when the scene has none).
+      stone_geoms: [S] ids of the stone boxes (empty on flat ground).
     """
 
     base_body: int
@@ -115,6 +148,7 @@ class RobotIds:
     collision_geoms: np.ndarray
     body_collision_geoms: np.ndarray
     floor_geom: int
+    stone_geoms: np.ndarray
 
     @classmethod
     def from_model(cls, m: mujoco.MjModel) -> "RobotIds":
@@ -149,6 +183,9 @@ class RobotIds:
             collision_geoms=np.array(robot_collision),
             body_collision_geoms=np.array([g for g in robot_collision if g not in set(feet)]),
             floor_geom=int(floor),
+            stone_geoms=np.array([g for g in range(m.ngeom)
+                                  if (mujoco.mj_id2name(m, G, g) or "").startswith("stone_")],
+                                 dtype=np.int32),
         )
 
 
@@ -424,9 +461,9 @@ class Robot:
 
 
 @functools.lru_cache(maxsize=None)
-def load(scene: str = "flat") -> Robot:
-    """Loads Go2 in ``scene`` for MuJoCo C and MJX (cached per scene)."""
-    m = load_mj_model(scene)
+def load(scene: str = "flat", num_stones: int = 0) -> Robot:
+    """Loads Go2 in ``scene`` (with ``num_stones`` stones) for MuJoCo C and MJX (cached)."""
+    m = load_mj_model(scene, num_stones)
     ids = RobotIds.from_model(m)
     kin = leg_kinematics_from_model(m, ids)
     key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")

@@ -37,15 +37,17 @@ from mjxplan.robot import Robot, mjx
 from mjxplan.robot import HOLD_KD, HOLD_KP, settle_qpos  # noqa: E402  (used and re-exported)
 
 
-def init_data(robot: Robot, qpos: jax.Array | None = None,
-              qvel: jax.Array | None = None) -> mjx.Data:
+def init_data(robot: Robot, qpos: jax.Array | None = None, qvel: jax.Array | None = None,
+              model: mjx.Model | None = None) -> mjx.Data:
     """An MJX data at ``qpos``/``qvel`` (default: the home keyframe at rest), kinematics done.
 
     Args:
       qpos: [nq] or None.
       qvel: [nv] or None.
+      model: the MJX model to use (default ``robot.mjx_model``; a stone world from
+        ``terrain.world_model``).
     """
-    m = robot.mjx_model
+    m = robot.mjx_model if model is None else model
     d = mjx.make_data(m)
     qpos = jnp.asarray(robot.home_qpos if qpos is None else qpos, dtype=d.qpos.dtype)
     qvel = jnp.zeros(m.nv, d.qvel.dtype) if qvel is None else jnp.asarray(qvel, d.qvel.dtype)
@@ -53,9 +55,12 @@ def init_data(robot: Robot, qpos: jax.Array | None = None,
     return mjx.forward(m, d)
 
 
-def step_with_torques(robot: Robot, d: mjx.Data, tau: jax.Array) -> mjx.Data:
-    """One physics step with leg torques ``tau`` [4, 3] held over the step."""
-    return mjx.step(robot.mjx_model, d.replace(ctrl=robot.ctrl_from_leg_torques(tau)))
+def step_with_torques(robot: Robot, d: mjx.Data, tau: jax.Array,
+                      model: mjx.Model | None = None) -> mjx.Data:
+    """One physics step with leg torques ``tau`` [4, 3] held over the step (in ``model``,
+    default ``robot.mjx_model``)."""
+    m = robot.mjx_model if model is None else model
+    return mjx.step(m, d.replace(ctrl=robot.ctrl_from_leg_torques(tau)))
 
 
 def hold_torques(robot: Robot, d: mjx.Data, kp: float = HOLD_KP, kd: float = HOLD_KD,
@@ -67,12 +72,15 @@ def hold_torques(robot: Robot, d: mjx.Data, kp: float = HOLD_KP, kd: float = HOL
 
 
 def pd_hold(robot: Robot, d: mjx.Data, n_steps: int, kp: float = HOLD_KP,
-            kd: float = HOLD_KD) -> tuple[mjx.Data, jax.Array]:
-    """Physics-only baseline: ``n_steps`` MJX steps under a joint PD to the home pose.
+            kd: float = HOLD_KD, q_ref: jax.Array | None = None,
+            model: mjx.Model | None = None) -> tuple[mjx.Data, jax.Array]:
+    """Physics-only baseline: ``n_steps`` MJX steps under a joint PD to ``q_ref`` [4, 3]
+    (default: the home pose).
 
     Args:
       d: initial MJX data (one robot; ``vmap`` for a batch).
       n_steps: static number of physics steps.
+      model: the MJX model (default ``robot.mjx_model``).
 
     Returns:
       The final data and the base position after every step, [N, 3].
@@ -80,7 +88,7 @@ def pd_hold(robot: Robot, d: mjx.Data, n_steps: int, kp: float = HOLD_KP,
     base = robot.ids.qpos_base
 
     def body(d, _):
-        d = step_with_torques(robot, d, hold_torques(robot, d, kp, kd))
+        d = step_with_torques(robot, d, hold_torques(robot, d, kp, kd, q_ref), model)
         return d, d.qpos[base:base + 3]
 
     return jax.lax.scan(body, d, None, length=n_steps)
@@ -195,7 +203,8 @@ def _finite(d: mjx.Data) -> jax.Array:
 
 def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
             plan: jax.Array, qpos: jax.Array | None = None, qvel: jax.Array | None = None,
-            residual_fn: ResidualFn | None = None) -> Transitions:
+            residual_fn: ResidualFn | None = None,
+            model: mjx.Model | None = None) -> Transitions:
     """Simulates ``plan`` [T, 4, 3] (world contact points) from ``qpos``/``qvel`` in MJX.
 
     Args:
@@ -205,6 +214,8 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
       plan: [T, 4, 3] targets; transition ``i`` moves every foot to ``plan[i]``.
       qpos, qvel: initial state (default: standing at rest, ``settle_qpos``).
       residual_fn: target-adjustment hook, called before each cycle (default: none).
+      model: the MJX model to simulate in (default ``robot.mjx_model``, flat ground; a
+        stepping-stone world from ``terrain.world_model``).
 
     Returns:
       ``Transitions`` with arrays ``[T, ...]``; every value is finite.
@@ -214,7 +225,7 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
     plan = jnp.asarray(plan, jnp.float32)
     bad_plan = ~jnp.all(jnp.isfinite(plan), axis=(-1, -2))              # [T]
     targets = _sanitize(plan)
-    d0 = init_data(robot, settle_qpos(robot) if qpos is None else qpos, qvel)
+    d0 = init_data(robot, settle_qpos(robot) if qpos is None else qpos, qvel, model)
     cs0 = ctrl.init(cc, params, robot_state(robot, d0), targets)
     feet0 = cs0.footholds[0]
     body_geoms = robot.ids.body_collision_geoms
@@ -228,7 +239,7 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
         phase = gait_lib.foot_phase(cc.gait, carry.cs.step * cc.physics_dt, n_tr)
         cs, tau = ctrl.torques(cc, params, carry.cs, rs)
         tau = jnp.nan_to_num(tau)
-        d_next = step_with_torques(robot, carry.d, tau)
+        d_next = step_with_torques(robot, carry.d, tau, model)
         ok = _finite(d_next) & ~carry.failed
         d_next = jax.tree.map(lambda a, b: jnp.where(ok, a, b), d_next, carry.d)
         # Contact records: foothold n of foot j is "achieved" lag steps after touch-down, and
