@@ -364,13 +364,16 @@ class Verification:
     """The outcome of one verified plan (leading ``[B]`` when batched).
 
     Attributes:
-      success: [] plan success (every transition succeeds and the feet rest on the goal).
+      success: [] plan success (every transition succeeds, every foot lands on the stone of
+        its target, and the feet rest on the goal).
+      landed: [T] every foot's achieved contact lies on the top face of its target's stone.
       on_goal: [] the four feet rest on the goal stones after the settle period.
       contact_error: [] mean horizontal target-to-achieved distance over the plan (m).
       transitions: the per-transition records (``rollout.Transitions`` [T]).
     """
 
     success: jax.Array
+    landed: jax.Array
     on_goal: jax.Array
     contact_error: jax.Array
     transitions: rollout_lib.Transitions
@@ -383,6 +386,14 @@ def on_stones(terrain: Terrain, stones: jax.Array, points: jax.Array,
     half = 0.5 * terrain.sides[stones]
     inside = jnp.all(jnp.abs(points[:, :2] - c[:, :2]) <= half[:, None], axis=-1)
     return inside & (points[:, 2] >= c[:, 2] - tolerance) & terrain.present[stones]
+
+
+def stone_under(terrain: Terrain, points: jax.Array) -> jax.Array:
+    """[...] index of the present stone whose top face is nearest (horizontally) to each of
+    ``points`` [..., 3]."""
+    d = jnp.abs(points[..., None, :2] - terrain.centers[:, :2])              # [..., S, 2]
+    gap = jnp.linalg.norm(jnp.maximum(d - 0.5 * terrain.sides[:, None], 0.0), axis=-1)
+    return jnp.argmin(jnp.where(terrain.present, gap, jnp.inf), axis=-1)
 
 
 def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams,
@@ -398,8 +409,11 @@ def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams
                              residual_fn=residual_fn, model=m)
     on_goal = (jnp.all(on_stones(terrain, terrain.goal, tr.achieved[-1], config.top_tolerance))
                & jnp.all(tr.slip[-1] <= config.settle_slip))
-    success = jnp.all(tr.success) & on_goal
-    return Verification(success=success, on_goal=on_goal,
+    target_stone = stone_under(terrain, tr.targets)                          # [T, 4]
+    landed = jax.vmap(lambda s, p: jnp.all(on_stones(terrain, s, p, config.top_tolerance)))(
+        target_stone, tr.achieved)
+    success = jnp.all(tr.success & landed) & on_goal
+    return Verification(success=success, landed=landed, on_goal=on_goal,
                         contact_error=tr.contact_error.mean(), transitions=tr)
 
 
