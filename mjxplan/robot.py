@@ -602,7 +602,8 @@ def settle_qpos(robot: Robot, seconds: float = 1.0) -> np.ndarray:
     """The home pose after ``seconds`` of PD hold in MuJoCo C (feet loaded, at rest)."""
     key = (id(robot.mj_model), seconds)
     if key not in _SETTLED:
-        _SETTLED[key] = _settle(robot, seconds)
+        with jax.ensure_compile_time_eval():          # may be first called inside a trace
+            _SETTLED[key] = _settle(robot, seconds)
     return _SETTLED[key].copy()
 
 

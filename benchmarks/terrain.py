@@ -1,0 +1,145 @@
+"""Stepping-stone benchmark: physics cost on stones, batched verification cost, and how often
+``verify`` accepts the straight-ahead reference plan.
+
+    python -m benchmarks.terrain                                   # everything, CPU-sized
+    python -m benchmarks.terrain --sections physics --batches 64 512
+    python -m benchmarks.terrain --sections verify                 # on a GPU: 1 vs 64 plans
+
+Sections (each appends its table to BENCHMARKS.md):
+- physics: physics steps/s of a joint-PD stand on flat ground and on stones (each robot its own
+  generated terrain, standing on the start stones), same batch and run; the ratio.
+- verify: wall time of one ``verify`` call for 1 plan and for 64 plans (straight plans, jump),
+  compile apart; the ratio.
+- reference: per gait and stone ratio, the share of seeds (among ``--seeds``) with a
+  straight-ahead plan (``terrain.straight_plan``) on which ``verify`` accepts it.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks import common
+from mjxplan import robot as robot_lib
+from mjxplan import rollout
+from mjxplan import terrain as terrain_lib
+
+RATIOS = (0.70, 0.65, 0.60, 0.55, 0.50)
+
+
+def _terrains(seeds, ratio):
+    keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
+    return jax.jit(jax.vmap(lambda k: terrain_lib.make(k, ratio)))(keys)
+
+
+def physics(batches: list[int], steps: int) -> None:
+    flat = robot_lib.load()
+    stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
+    rows = []
+    for b in batches:
+        d0 = rollout.init_data(flat, rollout.settle_qpos(flat))
+        data = jax.tree.map(lambda x: jnp.broadcast_to(x, (b,) + x.shape), d0)
+        run = jax.jit(jax.vmap(lambda d: rollout.pd_hold(flat, d, steps)[0].qpos))
+        f_compile, f_run, _ = common.timed(run, data, repeats=2)
+
+        def on_stones(t):
+            m = terrain_lib.world_model(stones, t)
+            qpos, q = terrain_lib.start_qpos(stones, t)
+            d = rollout.init_data(stones, qpos, model=m)
+            return rollout.pd_hold(stones, d, steps, q_ref=q, model=m)[0].qpos
+
+        terrains = _terrains(np.arange(b), 0.6)
+        s_compile, s_run, qpos = common.timed(jax.jit(jax.vmap(on_stones)), terrains, repeats=2)
+        up = float(np.mean(np.asarray(qpos)[:, 2] > 0.15))
+        flat_rate, stone_rate = b * steps / f_run, b * steps / s_run
+        rows.append([b, steps, f"{flat_rate:,.0f}", f"{stone_rate:,.0f}",
+                     f"{stone_rate / flat_rate:.2f}", f"{100 * up:.0f}",
+                     f"{f_compile:.0f} / {s_compile:.0f}"])
+        print(rows[-1], flush=True)
+    print(common.append("Physics on stepping stones vs flat ground (joint PD stand)",
+                        ["batch", "steps", "flat steps/s", "stones steps/s", "ratio",
+                         "standing after %", "compile s flat / stones"], rows,
+                        notes="35-stone scene, one generated terrain (ratio 0.60) per robot, "
+                              f"feet and shanks collide with stones, broad phase keeps the "
+                              f"{robot_lib.STONE_PAIRS} closest pairs per geom-type group."))
+
+
+def _plans_for(seeds, ratio):
+    """Terrains [B] and straight plans [B, T, 4, 3] for the seeds that have one."""
+    terrains = _terrains(seeds, ratio)
+    plans, keep = [], []
+    for i in range(len(seeds)):
+        t = jax.tree.map(lambda x: x[i], terrains)
+        p = terrain_lib.straight_plan(t)
+        if p is not None:
+            plans.append(np.asarray(terrain_lib.stone_footholds(t, jnp.asarray(p))))
+            keep.append(i)
+    keep = np.asarray(keep)
+    return jax.tree.map(lambda x: x[keep], terrains), np.stack(plans), np.asarray(seeds)[keep]
+
+
+def verify_cost(gait: str, sizes: list[int]) -> None:
+    stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
+    cfg = terrain_lib.default_verify_config(gait)
+    terrains, plans, seeds = _plans_for(np.arange(400), 0.7)
+    rows, base = [], None
+    for n in sizes:
+        idx = np.arange(n) % len(seeds)
+        t = jax.tree.map(lambda x: x[idx], terrains)
+        compile_s, run_s, v = common.timed(
+            lambda t, p: terrain_lib.verify(stones, t, p, cfg).success, t, plans[idx], repeats=3)
+        base = base or run_s
+        rows.append([gait, n, f"{run_s:.2f}", f"{run_s / base:.2f}",
+                     f"{100 * np.mean(np.asarray(v)):.0f}", f"{compile_s:.0f}"])
+        print(rows[-1], flush=True)
+    print(common.append("Batched verification cost (straight plans, ratio 0.70)",
+                        ["gait", "plans per call", "wall s", "x one plan", "accepted %",
+                         "compile s"], rows,
+                        notes=f"Each plan on its own terrain; {plans.shape[1]} transitions + "
+                              "settle period + 0.3 s hold; median of 3 calls."))
+
+
+def reference(n_seeds: int) -> None:
+    stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
+    rows = []
+    for gait in ("jump", "trot"):
+        cfg = terrain_lib.default_verify_config(gait)
+        for ratio in RATIOS:
+            terrains, plans, seeds = _plans_for(np.arange(n_seeds), ratio)
+            v = jax.tree.map(np.asarray, terrain_lib.verify(stones, terrains, plans, cfg))
+            err = v.contact_error[v.success] * 100
+            rows.append([gait, f"{ratio:.2f}", f"{0.14 * ratio * 100:.1f}", len(seeds),
+                         f"{100 * v.success.mean():.0f}", f"{100 * v.on_goal.mean():.0f}",
+                         f"{100 * v.transitions.collision.any(-1).mean():.0f}",
+                         f"{err.mean():.2f}" if err.size else "-"])
+            print(rows[-1], flush=True)
+    print(common.append("Straight-ahead reference plans verified on stones",
+                        ["gait", "ratio", "side cm", "seeds with a plan", "accepted %",
+                         "on goal %", "with a collision %", "contact err cm (accepted)"], rows,
+                        notes=f"Seeds 0-{n_seeds - 1}; a straight plan exists when the six "
+                              "intermediate stones of rows 1 and 3 are present; every foot "
+                              "steps one column (0.18 m) per transition."))
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sections", default="physics,verify,reference")
+    p.add_argument("--batches", type=int, nargs="+", default=[64])
+    p.add_argument("--steps", type=int, default=500)
+    p.add_argument("--verify-sizes", type=int, nargs="+", default=[1, 64])
+    p.add_argument("--seeds", type=int, default=400)
+    args = p.parse_args(argv)
+    sections = args.sections.split(",")
+    if "physics" in sections:
+        physics(args.batches, args.steps)
+    if "verify" in sections:
+        verify_cost("jump", args.verify_sizes)
+    if "reference" in sections:
+        reference(args.seeds)
+
+
+if __name__ == "__main__":
+    main()
