@@ -87,10 +87,14 @@ class ControllerConfig:
 def default_config(gait: str | Gait, **overrides) -> ControllerConfig:
     """The tuned settings for ``gait`` ("jump" or "trot"); keyword overrides replace fields."""
     g = gait_lib.get(gait) if isinstance(gait, str) else gait
+    # Measured (benchmarks/controller.py, 64 random plans each): jump with 3, 5 or 10 ADMM
+    # iterations gives the same success and error (warm start), but re-planning every 50 ms
+    # instead of 20 ms fails 90 % of jump transitions; trot re-planning every 50 ms keeps
+    # 100 % and 0.45 cm.
     if g.has_flight:
-        base = dict(mpc=mpc.MPCConfig(horizon=25, dt=0.02, iterations=10), replan_steps=10)
+        base = dict(mpc=mpc.MPCConfig(horizon=25, dt=0.02, iterations=5), replan_steps=10)
     else:
-        base = dict(mpc=mpc.MPCConfig(horizon=20, dt=0.03, iterations=10), replan_steps=15)
+        base = dict(mpc=mpc.MPCConfig(horizon=20, dt=0.03, iterations=5), replan_steps=25)
     base.update(overrides)
     return ControllerConfig(gait=g, **base)
 
