@@ -124,6 +124,10 @@ class RolloutConfig:
       min_base_height: the robot has fallen when the base is lower than this above the mean
         height of its current footholds (m).
       max_tilt: ... or when its up axis tilts more than this from vertical (rad).
+      reset_on_failure: when a cycle ends with a collision, fall or NaN, the robot is put
+        back standing at the initial state and the rest of the plan is shifted (per foot) so
+        that its next stance is the initial feet; the plan goes on from there. Data
+        collection uses this so that no simulated cycle is wasted after a failure.
     """
 
     controller: ctrl.ControllerConfig
@@ -131,10 +135,16 @@ class RolloutConfig:
     e_max: float = 0.08
     min_base_height: float = 0.12
     max_tilt: float = 1.0
+    reset_on_failure: bool = False
 
 
-def default_rollout_config(gait: str, **controller_overrides) -> RolloutConfig:
-    return RolloutConfig(controller=ctrl.default_config(gait, **controller_overrides))
+def default_rollout_config(gait: str, **overrides) -> RolloutConfig:
+    """The rollout settings of ``gait``; keyword overrides replace ``RolloutConfig`` fields or,
+    when not one of them, controller fields."""
+    own = {f.name for f in dataclasses.fields(RolloutConfig)}
+    mine = {k: v for k, v in overrides.items() if k in own}
+    rest = {k: v for k, v in overrides.items() if k not in own}
+    return RolloutConfig(controller=ctrl.default_config(gait, **rest), **mine)
 
 
 #: Target-adjustment hook: (robot state before the cycle, current feet [4, 3], targets [4, 3],
@@ -157,6 +167,8 @@ class Transitions:
       slip: [T, 4] horizontal foot motion from touch-down to the next lift-off (m).
       collision, fallen, nonfinite: [T] bool, during the cycle.
       success: [T] bool transition success.
+      reset: [T] bool the transition started from the initial state after a reset
+        (``reset_on_failure``); its ``targets`` are the shifted ones.
       peak_torque_ratio: [T, 4, 3] largest |torque| / limit during the cycle.
     """
 
@@ -173,6 +185,7 @@ class Transitions:
     nonfinite: jax.Array
     success: jax.Array
     peak_torque_ratio: jax.Array
+    reset: jax.Array
 
 
 @struct.dataclass
@@ -182,6 +195,8 @@ class _Carry:
     achieved: jax.Array          # [T + 1, 4, 3]
     lifted: jax.Array            # [T + 1, 4, 3]
     failed: jax.Array            # [] once NaN: physics frozen
+    targets: jax.Array           # [T, 4, 3] the plan (shifted after resets)
+    last_bad: jax.Array          # [] the last cycle had a collision, fall or NaN
 
 
 @struct.dataclass
@@ -260,8 +275,8 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
         flags = _StepFlags(collision=jnp.any(_geom_touching(robot, d_next, body_geoms)),
                            fallen=fallen, nonfinite=~ok,
                            torque_ratio=jnp.abs(tau) / limit)
-        return _Carry(d=d_next, cs=cs, achieved=achieved, lifted=lifted,
-                      failed=carry.failed | ~ok), flags
+        return carry.replace(d=d_next, cs=cs, achieved=achieved, lifted=lifted,
+                             failed=carry.failed | ~ok), flags
 
     def replan_interval(carry: _Carry, _):
         cs = ctrl.replan(cc, params, carry.cs, robot_state(robot, carry.d))
@@ -270,7 +285,21 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
                                     length=cc.replan_steps)
         return carry, flags
 
+    def reset(carry: _Carry, c):
+        """Back to the initial state; the plan from foothold c on is shifted per foot so that
+        foothold c is the initial feet."""
+        shift = feet0 - carry.cs.footholds[c]                            # [4, 3]
+        n = jnp.arange(n_tr + 1)[:, None, None]
+        fh = jnp.where(n >= c, carry.cs.footholds + shift, carry.cs.footholds)
+        tg = jnp.where(n[:-1] >= c, carry.targets + shift, carry.targets)   # transitions >= c
+        cs = cs0.replace(step=carry.cs.step, footholds=fh)
+        return carry.replace(d=d0, cs=cs, targets=tg, failed=jnp.zeros((), bool))
+
     def cycle(carry: _Carry, c):
+        was_reset = jnp.zeros((), bool)
+        if config.reset_on_failure:
+            was_reset = carry.last_bad & (c < n_tr)
+            carry = jax.lax.cond(was_reset, reset, lambda carry, c: carry, carry, c)
         rs = robot_state(robot, carry.d)
         feet = ctrl.contact_points(params, rs)
         if residual_fn is not None:
@@ -284,19 +313,22 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
         summary = _StepFlags(collision=flags.collision.any(), fallen=flags.fallen.any(),
                              nonfinite=flags.nonfinite.any(),
                              torque_ratio=flags.torque_ratio.max(axis=0))
-        return carry, (rs, feet, summary)
+        carry = carry.replace(last_bad=summary.collision | summary.fallen | summary.nonfinite)
+        return carry, (rs, feet, summary, was_reset)
 
     t_total = n_tr + config.settle_cycles
     carry0 = _Carry(d=d0, cs=cs0, achieved=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     lifted=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
-                    failed=jnp.zeros((), bool))
-    carry, (states, feet, flags) = jax.lax.scan(cycle, carry0, jnp.arange(t_total))
+                    failed=jnp.zeros((), bool), targets=targets, last_bad=jnp.zeros((), bool))
+    carry, (states, feet, flags, was_reset) = jax.lax.scan(cycle, carry0, jnp.arange(t_total))
+    targets = carry.targets
     final_state = robot_state(robot, carry.d)
     states_all = jax.tree.map(lambda s, f: jnp.concatenate([s, f[None]], axis=0),
                               states, final_state)
     achieved = carry.achieved[1:]
     out = transition_outcome(config, targets, achieved, carry.lifted[1:], flags.collision,
-                             flags.fallen, flags.nonfinite, bad_plan)
+                             flags.fallen, flags.nonfinite, bad_plan,
+                             persist=not config.reset_on_failure)
     err_h, slip, collision, fallen, nonfinite, success = out
     clean = _sanitize
     return Transitions(
@@ -313,12 +345,13 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
         nonfinite=nonfinite,
         success=success,
         peak_torque_ratio=clean(flags.torque_ratio[:n_tr]),
+        reset=was_reset[:n_tr],
     )
 
 
 def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.Array,
                        lifted: jax.Array, cycle_collision: jax.Array, cycle_fallen: jax.Array,
-                       cycle_nonfinite: jax.Array, bad_plan: jax.Array):
+                       cycle_nonfinite: jax.Array, bad_plan: jax.Array, persist: bool = True):
     """Per-transition errors and success flags from a rollout's records.
 
     Args:
@@ -326,6 +359,7 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
         at the next lift-off (or the end of the settle phase).
       cycle_collision, cycle_fallen, cycle_nonfinite: [T + settle] flags per simulated cycle.
       bad_plan: [T] True where the plan's targets were not finite.
+      persist: a fall or NaN fails every later transition too (False with resets).
 
     Returns:
       contact error [T, 4], slip [T, 4], collision [T], fallen [T], nonfinite [T], success [T].
@@ -337,8 +371,10 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
     err_3d = jnp.linalg.norm(achieved - targets, axis=-1)
     slip = jnp.linalg.norm((lifted - achieved)[..., :2], axis=-1)
     collision = jnp.asarray(cycle_collision[:n_tr])
-    fallen = jnp.cumsum(cycle_fallen[:n_tr]) > 0
-    nonfinite = jnp.cumsum(cycle_nonfinite[:n_tr]) > 0
+    fallen = jnp.asarray(cycle_fallen[:n_tr])
+    nonfinite = jnp.asarray(cycle_nonfinite[:n_tr])
+    if persist:
+        fallen, nonfinite = jnp.cumsum(fallen) > 0, jnp.cumsum(nonfinite) > 0
     settle_fail = jnp.any(jnp.asarray(cycle_collision[n_tr:]) | jnp.asarray(cycle_fallen[n_tr:])
                           | jnp.asarray(cycle_nonfinite[n_tr:]))
     success = (~collision & ~fallen & ~nonfinite & jnp.all(err_3d <= config.e_max, axis=-1)
@@ -363,6 +399,8 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
     """
     import mujoco
 
+    if config.reset_on_failure:
+        raise ValueError("rollout_mujoco does not support reset_on_failure")
     cc = config.controller
     m = robot.mj_model
     d = mujoco.MjData(m)
@@ -441,6 +479,7 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
         nonfinite=nonfinite,
         success=success,
         peak_torque_ratio=jnp.asarray(peak[:n_tr]),
+        reset=jnp.zeros(n_tr, bool),
     )
 
 
@@ -477,5 +516,7 @@ def random_plans(key: jax.Array, start_feet: jax.Array, batch: int, num_transiti
 def start_feet(robot: Robot, params: ctrl.ControllerParams,
                qpos: np.ndarray | None = None) -> jax.Array:
     """[4, 3] contact points of the feet at ``qpos`` (default: standing at rest)."""
-    d = init_data(robot, settle_qpos(robot) if qpos is None else qpos)
-    return ctrl.contact_points(params, robot_state(robot, d))
+    qpos = settle_qpos(robot) if qpos is None else qpos
+    # Jitted: MJX's forward pass run op by op takes tens of seconds on a CPU.
+    return jax.jit(lambda prm, q: ctrl.contact_points(prm, robot_state(robot, init_data(
+        robot, q))))(params, jnp.asarray(qpos))

@@ -1,0 +1,343 @@
+"""``python -m mjxplan.collect``: randomized flat-ground transitions, in parallel, as a dataset.
+
+Every environment walks one long random contact plan (``PlanDistribution``) under the
+controller; a cycle that ends in a collision, fall or NaN resets that environment to standing
+and its plan goes on from there, inside the compiled rollout (``RolloutConfig.reset_on_failure``),
+so no simulated cycle is wasted. One round (``--num-envs`` environments x ``--plan-length``
+transitions) is one shard; round ``k`` uses the PRNG key ``fold_in(key(seed), k)``, so a rerun
+with the same arguments skips the finished shards and the resumed dataset equals an
+uninterrupted one. The batch is sharded across every local device (``jax.sharding`` mesh over
+the environment axis); with one device, or on CPU, the same code runs unsharded.
+
+Plan distribution (why): the search asks the classifier about every stone within reach of each
+foot, so transitions must cover forward, backward, lateral and diagonal displacements, with
+independent per-foot offsets and stone-height differences, up to and past what the controller
+can do (its measured envelope is 100 % up to 0.35 m forward x 0.15 m lateral; failures come
+from longer, wider or more scattered steps). Defaults: a stance step of U(-0.10, 0.45) m
+forward and U(-0.25, 0.25) m lateral per transition, per-foot offsets U(-0.08, 0.08) m per axis,
+target heights U(-0.04, 0.04) m; the label balance they give is printed and kept in the
+manifest.
+
+    python -m mjxplan.collect --gait jump --transitions 3000 --num-envs 64 --out data/jump_small
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxplan import controller as ctrl
+from mjxplan import dataset
+from mjxplan import gait as gait_lib
+from mjxplan import robot as robot_lib
+from mjxplan import rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanDistribution:
+    """Random collection plans (see the module docstring for why these ranges).
+
+    Attributes:
+      forward_min, forward_max: stance step forward per transition (m).
+      lateral: largest lateral stance step per transition (m, either side).
+      perturbation: largest independent per-foot offset of a target (m, per axis).
+      height: largest target height (m, either sign; absolute, like stone tops).
+    """
+
+    forward_min: float = -0.10
+    forward_max: float = 0.45
+    lateral: float = 0.25
+    perturbation: float = 0.08
+    height: float = 0.04
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectConfig:
+    """What a collection run makes (recorded in the manifest; a resume must match it)."""
+
+    gait: str = "jump"
+    transitions: int = 3000
+    num_envs: int = 64
+    plan_length: int = 16
+    seed: int = 0
+    plans: PlanDistribution = PlanDistribution()
+
+    @property
+    def per_round(self) -> int:
+        return self.num_envs * self.plan_length
+
+    @property
+    def rounds(self) -> int:
+        return math.ceil(self.transitions / self.per_round)
+
+    def manifest(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["shards"] = self.rounds
+        return d
+
+
+def make_round_fn(robot: robot_lib.Robot, config: CollectConfig):
+    """The jittable function of one round: key -> shard arrays (``dataset.FIELDS``, [B, T, ...]).
+
+    Written for one environment and vmapped; the caller shards its batch axis.
+    """
+    cfg = rollout.default_rollout_config(config.gait, reset_on_failure=True)
+    params = ctrl.default_params(robot)
+    feet0 = rollout.start_feet(robot, params)
+    pd = config.plans
+
+    def plans_of(key):
+        return rollout.random_plans(key, feet0, config.num_envs, config.plan_length,
+                                    forward=(pd.forward_min, pd.forward_max),
+                                    lateral=pd.lateral, perturbation=pd.perturbation,
+                                    height=pd.height)
+
+    def one_env(plan):
+        tr = rollout.rollout(robot, cfg, params, plan)
+        rec = jax.vmap(dataset.transition_record)(tr.state_before, tr.state_after,
+                                                  tr.feet_before, tr.targets, tr.achieved)
+        return {**rec, "label": tr.success, "contact_error": tr.contact_error,
+                "reset": tr.reset}
+
+    return plans_of, one_env
+
+
+def _flatten(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: np.asarray(v).reshape((-1,) + np.shape(v)[2:]) for k, v in arrays.items()}
+
+
+class Collector:
+    """Compiles one round for the local devices and runs rounds into shards."""
+
+    def __init__(self, config: CollectConfig, devices: list | None = None):
+        self.config = config
+        self.devices = list(devices or jax.local_devices())
+        if config.num_envs % len(self.devices):
+            raise ValueError(f"--num-envs {config.num_envs} must be a multiple of the "
+                             f"{len(self.devices)} local devices")
+        robot = robot_lib.load()
+        plans_of, one_env = make_round_fn(robot, config)
+        mesh = jax.sharding.Mesh(np.array(self.devices), ("envs",))
+        self._sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("envs"))
+        self._plans = jax.jit(plans_of)
+        self._envs = jax.jit(jax.vmap(one_env), in_shardings=self._sharding,
+                             out_shardings=self._sharding)
+        self.compile_seconds = 0.0
+        self._compiled = None
+
+    def key(self, round_index: int) -> jax.Array:
+        return jax.random.fold_in(jax.random.key(self.config.seed), round_index)
+
+    def run_round(self, round_index: int) -> dict[str, np.ndarray]:
+        """The shard arrays of one round (flattened [B * T, ...], environment-major)."""
+        plans = jax.device_put(self._plans(self.key(round_index)), self._sharding)
+        if self._compiled is None:
+            t0 = time.perf_counter()
+            self._compiled = self._envs.lower(plans).compile()
+            self.compile_seconds = time.perf_counter() - t0
+        return _flatten(jax.device_get(self._compiled(plans)))
+
+
+def _existing_shard_ok(path: Path, rows: int) -> bool:
+    try:
+        return len(dataset.read_shard(path)["label"]) == rows
+    except dataset.DatasetError:
+        return False
+
+
+def collect(config: CollectConfig, out: str | Path, progress: bool = True,
+            max_rounds: int | None = None) -> dict[str, Any]:
+    """Collects (or resumes) a dataset into ``out``; returns the summary.
+
+    Args:
+      max_rounds: stop after this many new shards (tests use it to simulate an interruption).
+
+    Raises:
+      dataset.DatasetError: ``out`` holds a dataset made with other arguments.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = config.manifest()
+    if (out / "manifest.json").exists():
+        old = dataset.read_manifest(out)
+        mine = {k: old.get(k) for k in manifest}
+        if mine != _json_roundtrip(manifest):
+            raise dataset.DatasetError(f"{out} holds a dataset made with other arguments; "
+                                       "use another --out or the same arguments to resume")
+    dataset.write_manifest(out, manifest)
+    todo = [k for k in range(config.rounds)
+            if not _existing_shard_ok(dataset.shard_path(out, k), config.per_round)]
+    if max_rounds is not None:
+        todo = todo[:max_rounds]
+    collector = Collector(config) if todo else None
+    bar = _progress(config, len(todo), progress)
+    t_start = time.perf_counter()
+    run_seconds = 0.0
+    for k in todo:
+        t0 = time.perf_counter()
+        arrays = collector.run_round(k)
+        dataset.write_shard(dataset.shard_path(out, k), arrays)
+        run_seconds += time.perf_counter() - t0 - (collector.compile_seconds if k == todo[0]
+                                                   else 0.0)
+        if bar is not None:
+            bar.update(config.per_round)
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t_start
+    summary = summarize(out)
+    summary.update(new_shards=len(todo), wall_seconds=wall,
+                   compile_seconds=collector.compile_seconds if collector else 0.0,
+                   run_seconds=run_seconds,
+                   transitions_per_second=(len(todo) * config.per_round / run_seconds
+                                           if run_seconds > 0 else float("nan")),
+                   devices=f"{len(jax.local_devices())} x {jax.local_devices()[0].device_kind}")
+    summary["complete"] = summary.get("shards_done") == config.rounds
+    return summary
+
+
+def _json_roundtrip(x):
+    return json.loads(json.dumps(x))
+
+
+def _progress(config: CollectConfig, rounds: int, enabled: bool):
+    if not enabled or rounds == 0:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=rounds * config.per_round, unit="tr", unit_scale=True,
+                desc=f"collect {config.gait}", file=sys.stderr, smoothing=0.3)
+
+
+def summarize(out: str | Path) -> dict[str, Any]:
+    """Count, label balance and contact-error statistics of the finished shards in ``out``."""
+    manifest = dataset.read_manifest(out)
+    labels, errs, resets = [], [], []
+    for k in range(int(manifest["shards"])):
+        p = dataset.shard_path(out, k)
+        if p.exists():
+            a = dataset.read_shard(p)
+            labels.append(a["label"])
+            errs.append(a["contact_error"][a["label"]])
+            resets.append(a["reset"])
+    if not labels:
+        return {"transitions": 0}
+    y = np.concatenate(labels)
+    e = np.concatenate(errs).ravel() * 100
+    return {"transitions": int(len(y)), "shards_done": len(labels),
+            "positive_fraction": float(y.mean()),
+            "reset_fraction": float(np.concatenate(resets).mean()),
+            "contact_error_cm": {"mean": float(e.mean()) if e.size else float("nan"),
+                                 "median": float(np.median(e)) if e.size else float("nan"),
+                                 "p95": float(np.percentile(e, 95)) if e.size else float("nan")}}
+
+
+# --------------------------------------------------------------------------------------------
+# CLI.
+
+
+def _positive_int(name):
+    def parse(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} must be positive, got {v}")
+        return v
+    return parse
+
+
+def _int(name):
+    def parse(s):
+        try:
+            return int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+    return parse
+
+
+def parser() -> argparse.ArgumentParser:
+    d = CollectConfig()
+    p = argparse.ArgumentParser(prog="python -m mjxplan.collect",
+                                description="Collect randomized flat-ground transitions.")
+    p.add_argument("--gait", default=d.gait, help="jump or trot (default %(default)s)")
+    p.add_argument("--transitions", type=_positive_int("--transitions"), default=d.transitions,
+                   help="transitions to record (default %(default)s)")
+    p.add_argument("--num-envs", type=_positive_int("--num-envs"), default=d.num_envs,
+                   help="parallel environments per round (default %(default)s)")
+    p.add_argument("--plan-length", type=_positive_int("--plan-length"), default=d.plan_length,
+                   help="transitions per environment per round (default %(default)s)")
+    p.add_argument("--seed", type=_int("--seed"), default=d.seed)
+    p.add_argument("--out", required=True, help="dataset directory (created; resumed if it "
+                                                 "holds a partial run with the same arguments)")
+    for f in dataclasses.fields(PlanDistribution):
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=float, default=f.default,
+                       help=f"plan distribution: {f.name} (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        gait_lib.get(args.gait)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    plans = PlanDistribution(**{f.name: getattr(args, f.name)
+                                for f in dataclasses.fields(PlanDistribution)})
+    config = CollectConfig(gait=args.gait, transitions=args.transitions,
+                           num_envs=args.num_envs, plan_length=args.plan_length,
+                           seed=args.seed, plans=plans)
+    _enable_compilation_cache()
+    try:
+        s = collect(config, args.out, progress=not args.no_progress)
+    except (dataset.DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished shards in {args.out} are kept; rerun the same "
+              "command to resume", file=sys.stderr)
+        return 130
+    err = s.get("contact_error_cm", {})
+    rows = [("transitions", f"{s['transitions']:,}"),
+            ("positive (success) fraction", f"{s.get('positive_fraction', float('nan')):.3f}"),
+            ("reset after failure", f"{s.get('reset_fraction', float('nan')):.3f}"),
+            ("contact error cm mean / median / p95",
+             f"{err.get('mean', float('nan')):.2f} / {err.get('median', float('nan')):.2f} / "
+             f"{err.get('p95', float('nan')):.2f}"),
+            ("new shards", str(s["new_shards"])),
+            ("wall time s", f"{s['wall_seconds']:.1f}"),
+            ("compile time s", f"{s['compile_seconds']:.1f}"),
+            ("transitions/s (compile apart)", f"{s['transitions_per_second']:,.0f}"),
+            ("devices", s["devices"])]
+    width = max(len(a) for a, _ in rows)
+    print(f"dataset {args.out} ({args.gait})")
+    for a, b in rows:
+        print(f"  {a:<{width}}  {b}")
+    return 0
+
+
+def _enable_compilation_cache() -> None:
+    """JAX's persistent compilation cache in the user's cache directory (CLIs only)."""
+    path = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mjxplan" / "jax"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    except OSError:
+        pass
+
+
+if __name__ == "__main__":
+    sys.exit(main())
