@@ -205,3 +205,81 @@ def rollout_topdown_png(path: str | os.PathLike, transitions: Any, title: str = 
     ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
     ax.set_title(f"{title} — {summary}" if title else summary, fontsize=10)
     return _save(fig, path)
+
+
+def loss_png(path: str | os.PathLike, histories: Mapping[str, Mapping[str, list]]) -> Path:
+    """Training and validation loss per epoch, one panel per network."""
+    fig = _new_figure((4.2 * max(len(histories), 1), 3.2))
+    axes = fig.subplots(1, max(len(histories), 1), squeeze=False)[0]
+    for ax, (name, h) in zip(axes, histories.items()):
+        ax.plot(np.arange(1, len(h["train_loss"]) + 1), h["train_loss"], label="train")
+        ax.plot(np.arange(1, len(h["val_loss"]) + 1), h["val_loss"], label="validation")
+        ax.set_yscale("log")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("BCE" if name == "classifier" else "MSE (normalised)")
+        ax.set_title(name)
+        ax.legend()
+    return _save(fig, path)
+
+
+def roc_png(path: str | os.PathLike, fpr: np.ndarray, tpr: np.ndarray, auc: float) -> Path:
+    """The classifier's ROC curve on the validation set."""
+    fig = _new_figure((3.6, 3.4))
+    ax = fig.subplots()
+    ax.plot(fpr, tpr, label=f"AUC {auc:.3f}")
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_title("feasibility classifier (validation)")
+    ax.legend(loc="lower right")
+    return _save(fig, path)
+
+
+def terrain_png(path: str | os.PathLike, terrain: Any, plan: np.ndarray | None = None,
+                achieved: np.ndarray | None = None, success: bool | None = None,
+                title: str = "") -> Path:
+    """Top-down picture of a stepping-stone terrain with an optional plan.
+
+    Args:
+      terrain: ``terrain.Terrain`` (one).
+      plan: [T, 4, 3] targets per foot (world), drawn as numbered markers per leg.
+      achieved: [T, 4, 3] achieved contacts, drawn as crosses.
+      success: marks the plan as verified (green title) or rejected (red).
+    """
+    from matplotlib.patches import Rectangle
+    c = np.asarray(terrain.centers)
+    s = np.asarray(terrain.sides)
+    present = np.asarray(terrain.present)
+    start, goal = set(np.asarray(terrain.start).tolist()), set(np.asarray(terrain.goal).tolist())
+    fig = _new_figure((7.0, 4.6))
+    ax = fig.subplots()
+    z = c[:, 2]
+    zr = max(float(np.abs(z[present]).max()), 1e-3) if present.any() else 1.0
+    for i in range(len(c)):
+        if not present[i]:
+            continue
+        shade = 0.55 + 0.25 * z[i] / zr
+        edge = "tab:green" if i in goal else ("tab:blue" if i in start else "0.3")
+        ax.add_patch(Rectangle((c[i, 0] - s[i] / 2, c[i, 1] - s[i] / 2), s[i], s[i],
+                               facecolor=str(np.clip(shade, 0.2, 0.9)), edgecolor=edge,
+                               lw=2.0 if i in start | goal else 0.6))
+        ax.text(c[i, 0], c[i, 1], str(i), ha="center", va="center", fontsize=6, color="0.15")
+    if plan is not None:
+        plan = np.asarray(plan)
+        for j, (leg, col) in enumerate(zip(_LEGS, _LEG_COLOURS)):
+            ax.plot(plan[:, j, 0], plan[:, j, 1], "o-", color=col, ms=4, lw=1, label=leg)
+            if achieved is not None:
+                a = np.asarray(achieved)
+                ax.plot(a[:, j, 0], a[:, j, 1], "x", color=col, ms=6)
+    ax.set_aspect("equal")
+    pad = 0.08
+    ax.set_xlim(c[present, 0].min() - pad, c[present, 0].max() + pad)
+    ax.set_ylim(c[present, 1].min() - pad, c[present, 1].max() + pad)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if plan is not None:
+        ax.legend(loc="upper left", fontsize=7, ncol=4)
+    verdict = "" if success is None else (" - verified" if success else " - rejected")
+    ax.set_title(title + verdict, color={None: "black", True: "tab:green",
+                                         False: "tab:red"}[success])
+    return _save(fig, path)

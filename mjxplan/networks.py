@@ -1,0 +1,248 @@
+"""The learned models: the dynamic-feasibility classifier and the state predictor / target
+adjustment network (Flax MLPs), their Orbax checkpoints, and the jittable functions that the
+search and users call.
+
+- Classifier: MLP 4 x 64, ReLU -> 1 logit. Input: the 46 features of ``dataset`` (state, feet
+  and targets in the base frame B_i). Feasibility score ``p = sigmoid(logit / 5)``.
+- Predictor: MLP 3 x 128, ReLU -> next state (22, in B_i) + residual (12). Trained on
+  successful transitions with the *achieved* contacts in place of the targets, so it answers
+  "to land on these contacts, where does the robot end up, and by how much did the landing
+  miss the command" (residual = achieved - commanded target). Target adjustment commands
+  ``desired - residual`` (``adjustment_fn``).
+
+Inputs are normalised with the training set's statistics (stored in the checkpoint); the
+predictor's outputs are de-normalised the same way. A ``TrainedModel`` is a pytree: jit and vmap
+the functions below over batches of any leading shape.
+
+Shape legend: ``...`` any batch dims; ``4`` feet; ``22`` state; ``46`` features.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjxplan import dataset
+from mjxplan import robot as robot_lib
+
+CHECKPOINT_FORMAT = "mjxplan.checkpoint/1"
+KINDS = ("classifier", "predictor")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used (one-line message)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Architecture of one network."""
+
+    kind: str = "classifier"
+    hidden: tuple[int, ...] = (64, 64, 64, 64)
+
+    @property
+    def outputs(self) -> int:
+        return 1 if self.kind == "classifier" else dataset.STATE_DIM + 12
+
+
+def default_network_config(kind: str) -> NetworkConfig:
+    if kind not in KINDS:
+        raise ValueError(f"unknown network kind {kind!r}; expected one of {', '.join(KINDS)}")
+    return NetworkConfig(kind, (64,) * 4 if kind == "classifier" else (128,) * 3)
+
+
+class MLP(nn.Module):
+    """Dense ReLU layers, then a linear output layer."""
+
+    hidden: Sequence[int]
+    outputs: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        return nn.Dense(self.outputs)(x)
+
+
+def module(config: NetworkConfig) -> MLP:
+    return MLP(hidden=tuple(config.hidden), outputs=config.outputs)
+
+
+@struct.dataclass
+class TrainedModel:
+    """A trained network with its normalisation (a pytree).
+
+    Attributes:
+      params: Flax parameters.
+      x_mean, x_std: [46] input statistics.
+      y_mean, y_std: [outputs] output statistics (identity for the classifier).
+      config: the architecture (static).
+    """
+
+    params: Any
+    x_mean: jax.Array
+    x_std: jax.Array
+    y_mean: jax.Array
+    y_std: jax.Array
+    config: NetworkConfig = struct.field(pytree_node=False)
+
+    def apply_raw(self, x: jax.Array) -> jax.Array:
+        """[..., 46] features -> [..., outputs] in natural units."""
+        z = module(self.config).apply({"params": self.params}, (x - self.x_mean) / self.x_std)
+        return z * self.y_std + self.y_mean
+
+
+def _inputs(state: jax.Array, feet: jax.Array, targets: jax.Array) -> jax.Array:
+    lead = state.shape[:-1]
+    return jnp.concatenate([state, feet.reshape(lead + (12,)), targets.reshape(lead + (12,))], -1)
+
+
+def score_transitions(model: TrainedModel, state: jax.Array, feet: jax.Array,
+                      targets: jax.Array) -> jax.Array:
+    """Feasibility logits of transitions.
+
+    Args:
+      model: a trained classifier.
+      state: [..., 22] robot state in the base frame (``dataset.state_in_frame``).
+      feet: [..., 4, 3] current contact points in the base frame.
+      targets: [..., 4, 3] next footholds in the base frame.
+
+    Returns:
+      [...] logits; the feasibility score is ``sigmoid(logit / 5)``.
+    """
+    return model.apply_raw(_inputs(state, feet, targets))[..., 0]
+
+
+def feasibility(logits: jax.Array) -> jax.Array:
+    """The paper's feasibility score p = sigmoid(logit / 5)."""
+    return jax.nn.sigmoid(logits / 5.0)
+
+
+def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
+                       contacts: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Next state and landing residual of transitions that land on ``contacts``.
+
+    Args:
+      model: a trained predictor.
+      state: [..., 22] robot state in the base frame.
+      feet: [..., 4, 3] current contact points in the base frame.
+      contacts: [..., 4, 3] the contacts to land on, base frame.
+
+    Returns:
+      next state [..., 22] (in the base frame before the transition) and residual
+      [..., 4, 3] (achieved - commanded, base-frame axes).
+    """
+    y = model.apply_raw(_inputs(state, feet, contacts))
+    return y[..., :dataset.STATE_DIM], y[..., dataset.STATE_DIM:].reshape(y.shape[:-1] + (4, 3))
+
+
+def adjustment_fn(model: TrainedModel):
+    """A ``rollout`` target-adjustment hook: commands ``target - residual`` so that the feet
+    land on the plan's targets (``rollout.ResidualFn``)."""
+
+    def fn(rs: robot_lib.RobotState, feet: jax.Array, targets: jax.Array) -> jax.Array:
+        yaw = dataset.heading_yaw(rs.quat)
+        state = dataset.state_in_frame(rs, yaw)
+        _, residual = predict_transition(model, state, dataset.to_frame(feet, rs.pos, yaw),
+                                         dataset.to_frame(targets, rs.pos, yaw))
+        world = dataset.from_frame(residual, jnp.zeros(3), yaw)               # axes only
+        return -world
+
+    return fn
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints (Orbax).
+
+
+def init_params(config: NetworkConfig, key: jax.Array) -> Any:
+    return module(config).init(key, jnp.zeros((1, dataset.FEATURE_DIM)))["params"]
+
+
+def save(path: str | Path, model: TrainedModel, extra: dict[str, Any] | None = None) -> None:
+    """Writes ``model`` as an Orbax checkpoint directory with its config, the feature schema
+    and the normalisation statistics."""
+    import orbax.checkpoint as ocp
+    path = Path(path).resolve()
+    meta = {"format": CHECKPOINT_FORMAT, "feature_schema": dataset.FEATURE_SCHEMA,
+            "feature_names": dataset.FEATURE_NAMES, "kind": model.config.kind,
+            "hidden": list(model.config.hidden), **(extra or {})}
+    tree = {"params": model.params, "x_mean": model.x_mean, "x_std": model.x_std,
+            "y_mean": model.y_mean, "y_std": model.y_std}
+    tree = jax.tree.map(np.asarray, tree)
+    with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as ckpt:
+        ckpt.save(path, args=ocp.args.Composite(arrays=ocp.args.StandardSave(tree),
+                                                meta=ocp.args.JsonSave(meta)), force=True)
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    """The checkpoint's metadata (JSON), checked for format and feature schema."""
+    path = Path(path)
+    meta_file = path / "meta" / "metadata"
+    if not path.is_dir():
+        raise CheckpointError(f"checkpoint {path} not found (expected a directory)")
+    try:
+        meta = json.loads(meta_file.read_text())
+    except (OSError, json.JSONDecodeError):
+        raise CheckpointError(f"checkpoint {path} is damaged or not an mjxplan checkpoint "
+                              "(unreadable meta/metadata)") from None
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"checkpoint {path}: format {meta.get('format')!r}, expected "
+                              f"{CHECKPOINT_FORMAT!r}")
+    if meta.get("feature_schema") != dataset.FEATURE_SCHEMA:
+        raise CheckpointError(f"checkpoint {path}: feature schema {meta.get('feature_schema')}"
+                              f" does not match this mjxplan's {dataset.FEATURE_SCHEMA}")
+    if meta.get("kind") not in KINDS:
+        raise CheckpointError(f"checkpoint {path}: unknown network kind {meta.get('kind')!r}")
+    return meta
+
+
+def load(path: str | Path, kind: str | None = None) -> TrainedModel:
+    """Loads a checkpoint written by ``save``.
+
+    Raises:
+      CheckpointError: missing, damaged, another feature schema, or another kind than ``kind``.
+    """
+    import orbax.checkpoint as ocp
+    path = Path(path).resolve()
+    meta = read_meta(path)
+    if kind is not None and meta["kind"] != kind:
+        raise CheckpointError(f"checkpoint {path} holds a {meta['kind']}, not a {kind}")
+    config = NetworkConfig(meta["kind"], tuple(int(h) for h in meta["hidden"]))
+    params = init_params(config, jax.random.key(0))
+    n_out = config.outputs
+    target = {"params": params, "x_mean": np.zeros(dataset.FEATURE_DIM, np.float32),
+              "x_std": np.zeros(dataset.FEATURE_DIM, np.float32),
+              "y_mean": np.zeros(n_out, np.float32), "y_std": np.zeros(n_out, np.float32)}
+    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.float32), target)
+    try:
+        with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as ckpt:
+            tree = ckpt.restore(path, args=ocp.args.Composite(
+                arrays=ocp.args.StandardRestore(target)))["arrays"]
+    except Exception as e:                                          # noqa: BLE001 (orbax errors vary)
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"checkpoint {path} is damaged or does not match its config: "
+                              f"{first[:200]}") from None
+    tree = jax.tree.map(jnp.asarray, tree)
+    return TrainedModel(params=tree["params"], x_mean=tree["x_mean"], x_std=tree["x_std"],
+                        y_mean=tree["y_mean"], y_std=tree["y_std"], config=config)
+
+
+def default_checkpoint(gait: str, kind: str) -> Path:
+    """The shipped checkpoint of ``gait`` and ``kind`` (``assets/checkpoints/GAIT/KIND``)."""
+    return robot_lib.assets_dir() / "checkpoints" / gait / kind
+
+
+def load_default(gait: str, kind: str) -> TrainedModel:
+    path = default_checkpoint(gait, kind)
+    if not path.exists():
+        raise CheckpointError(f"no shipped {kind} checkpoint for gait {gait!r} ({path})")
+    return load(path, kind)

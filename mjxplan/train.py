@@ -1,0 +1,307 @@
+"""``python -m mjxplan.train``: fits the feasibility classifier and the state predictor /
+target-adjustment network on a collected dataset, writes Orbax checkpoints and a metrics report.
+
+    python -m mjxplan.train --data data/jump --out runs/jump
+
+Validation: the last ``--val-transitions`` rows of the dataset (whole environments' plans, as
+rows are stored environment-major), or a separate ``--val-data`` directory. Training: Optax Adam,
+learning rate ``--lr`` decayed by ``--decay`` per epoch, mini-batches of ``--batch-size``, Gaussian
+input noise of variance ``--noise-var`` on the normalised inputs; BCE on logits (classifier),
+MSE on normalised outputs (predictor, successful transitions only, achieved contacts as input).
+The report (``metrics.json``) has ROC AUC, accuracy, precision and recall at the pruning
+threshold, and the predictor's error per output group.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mjxplan import dataset
+from mjxplan import networks
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Training hyper-parameters (the CLI is generated from these fields)."""
+
+    epochs: int = 60
+    lr: float = 1e-3
+    decay: float = 0.98
+    batch_size: int = 512
+    noise_var: float = 1e-4
+    seed: int = 0
+    val_transitions: int = 13000
+    threshold: float = 0.65
+
+
+def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney statistic, ties counted half)."""
+    labels = np.asarray(labels, bool)
+    n_pos, n_neg = labels.sum(), (~labels).sum()
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    s = np.asarray(scores)[order]
+    ranks = np.empty(len(s))
+    i = 0
+    while i < len(s):                                    # average ranks over ties
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1
+        ranks[i:j + 1] = 0.5 * (i + j) + 1
+        i = j + 1
+    r = np.empty(len(s))
+    r[order] = ranks
+    return float((r[labels].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def roc_curve(labels: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(false positive rate, true positive rate) over descending thresholds."""
+    order = np.argsort(-np.asarray(scores))
+    y = np.asarray(labels, bool)[order]
+    tpr = np.concatenate([[0], np.cumsum(y) / max(y.sum(), 1)])
+    fpr = np.concatenate([[0], np.cumsum(~y) / max((~y).sum(), 1)])
+    return fpr, tpr
+
+
+def _split(arrays: dict[str, np.ndarray], n_val: int):
+    n = len(arrays["label"])
+    if not 0 < n_val < n:
+        raise ValueError(f"--val-transitions {n_val} must be between 1 and the dataset's "
+                         f"{n - 1} rows")
+    return ({k: v[:n - n_val] for k, v in arrays.items()},
+            {k: v[n - n_val:] for k, v in arrays.items()})
+
+
+def _predictor_xy(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs (targets replaced by achieved contacts) and outputs (next state, residual) of the
+    successful transitions."""
+    ok = a["label"]
+    x = a["features"][ok].copy()
+    x[:, 34:46] = a["achieved"][ok]
+    residual = a["achieved"][ok] - a["features"][ok][:, 34:46]
+    return x, np.concatenate([a["next_state"][ok], residual], axis=1)
+
+
+def _stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return x.mean(0).astype(np.float32), np.maximum(x.std(0), 1e-6).astype(np.float32)
+
+
+def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
+        config: TrainConfig, log=None) -> tuple[networks.TrainedModel, dict[str, list]]:
+    """Trains one network; returns it and the per-epoch training / validation losses."""
+    net_cfg = networks.default_network_config(kind)
+    x_mean, x_std = _stats(x)
+    if kind == "classifier":
+        y_mean, y_std = np.zeros(1, np.float32), np.ones(1, np.float32)
+        y = y.reshape(-1, 1).astype(np.float32)
+        y_val = y_val.reshape(-1, 1).astype(np.float32)
+    else:
+        y_mean, y_std = _stats(y)
+    mlp = networks.module(net_cfg)
+    key_init, key_train = jax.random.split(jax.random.key(config.seed))
+    params = networks.init_params(net_cfg, key_init)
+    n = len(x)
+    steps = max(n // config.batch_size, 1)
+    schedule = optax.exponential_decay(config.lr, transition_steps=steps,
+                                       decay_rate=config.decay, staircase=True)
+    opt = optax.adam(schedule)
+    opt_state = opt.init(params)
+    xn = jnp.asarray((x - x_mean) / x_std)
+    yn = jnp.asarray((y - y_mean) / y_std)
+    xv = jnp.asarray((x_val - x_mean) / x_std)
+    yv = jnp.asarray((y_val - y_mean) / y_std)
+
+    def loss_fn(p, xb, yb):
+        out = mlp.apply({"params": p}, xb)
+        if kind == "classifier":
+            return optax.sigmoid_binary_cross_entropy(out, yb).mean()
+        return jnp.mean((out - yb) ** 2)
+
+    @jax.jit
+    def epoch(params, opt_state, key):
+        k_perm, k_noise = jax.random.split(key)
+        perm = jax.random.permutation(k_perm, n)[:steps * config.batch_size]
+        batches = perm.reshape(steps, config.batch_size)
+        noise_keys = jax.random.split(k_noise, steps)
+
+        def step(carry, inp):
+            p, s = carry
+            idx, k = inp
+            xb = xn[idx] + jnp.sqrt(config.noise_var) * jax.random.normal(k, xn[idx].shape)
+            loss, g = jax.value_and_grad(loss_fn)(p, xb, yn[idx])
+            upd, s = opt.update(g, s, p)
+            return (optax.apply_updates(p, upd), s), loss
+
+        (params, opt_state), losses = jax.lax.scan(step, (params, opt_state),
+                                                   (batches, noise_keys))
+        return params, opt_state, losses.mean(), loss_fn(params, xv, yv)
+
+    history = {"train_loss": [], "val_loss": []}
+    keys = jax.random.split(key_train, config.epochs)
+    for e in range(config.epochs):
+        params, opt_state, tl, vl = epoch(params, opt_state, keys[e])
+        history["train_loss"].append(float(tl))
+        history["val_loss"].append(float(vl))
+        if log:
+            log(f"{kind} epoch {e + 1}/{config.epochs}: train {float(tl):.4f}  val {float(vl):.4f}")
+    model = networks.TrainedModel(params=params, x_mean=jnp.asarray(x_mean),
+                                  x_std=jnp.asarray(x_std), y_mean=jnp.asarray(y_mean),
+                                  y_std=jnp.asarray(y_std), config=net_cfg)
+    return model, history
+
+
+def classifier_metrics(model: networks.TrainedModel, x: np.ndarray, y: np.ndarray,
+                       threshold: float) -> dict[str, float]:
+    logits = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(x)))[:, 0]
+    y = np.asarray(y, bool)
+    pred = logits > 0
+    keep = np.asarray(networks.feasibility(jnp.asarray(logits))) >= threshold
+    tp = (keep & y).sum()
+    return {"roc_auc": roc_auc(y, logits), "accuracy": float((pred == y).mean()),
+            "threshold": threshold,
+            "precision_at_threshold": float(tp / max(keep.sum(), 1)),
+            "recall_at_threshold": float(tp / max(y.sum(), 1)),
+            "positive_fraction": float(y.mean()), "n": int(len(y))}
+
+
+GROUPS = {"orientation (quat)": slice(0, 4), "joints (rad)": slice(4, 16),
+          "linear velocity (m/s)": slice(16, 19), "angular velocity (rad/s)": slice(19, 22),
+          "residual (cm)": slice(22, 34)}
+
+
+def predictor_metrics(model: networks.TrainedModel, x: np.ndarray,
+                      y: np.ndarray) -> dict[str, float]:
+    out = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(x)))
+    err = np.abs(out - y)
+    res = {f"mae {g}": float(err[:, s].mean() * (100 if "cm" in g else 1))
+           for g, s in GROUPS.items()}
+    r_true = y[:, 22:34].reshape(-1, 4, 3)[..., :2]
+    r_pred = out[:, 22:34].reshape(-1, 4, 3)[..., :2]
+    res["residual horizontal norm cm (data)"] = float(np.linalg.norm(r_true, axis=-1).mean() * 100)
+    res["residual horizontal error cm (after prediction)"] = float(
+        np.linalg.norm(r_true - r_pred, axis=-1).mean() * 100)
+    res["n"] = int(len(x))
+    return res
+
+
+def train(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(),
+          val_data: str | Path | None = None, kinds=networks.KINDS, log=print) -> dict[str, Any]:
+    """Trains the networks on ``data``, writes ``out/{classifier,predictor}`` and
+    ``out/metrics.json``; returns the metrics."""
+    arrays, manifest = dataset.load(data)
+    if val_data is not None:
+        tr, va = arrays, dataset.load(val_data)[0]
+    else:
+        tr, va = _split(arrays, config.val_transitions)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics: dict[str, Any] = {"data": str(data), "gait": manifest.get("gait"),
+                               "train_transitions": int(len(tr["label"])),
+                               "val_transitions": int(len(va["label"])),
+                               "config": dataclasses.asdict(config)}
+    extra = {"gait": manifest.get("gait"), "train_config": dataclasses.asdict(config),
+             "dataset": {k: manifest.get(k) for k in ("gait", "transitions", "seed", "plans")}}
+    histories = {}
+    for kind in kinds:
+        t0 = time.perf_counter()
+        if kind == "classifier":
+            model, hist = fit(kind, tr["features"], tr["label"], va["features"], va["label"],
+                              config, log)
+            m = classifier_metrics(model, va["features"], va["label"], config.threshold)
+            m["train"] = classifier_metrics(model, tr["features"], tr["label"], config.threshold)
+        else:
+            x, y = _predictor_xy(tr)
+            xv, yv = _predictor_xy(va)
+            model, hist = fit(kind, x, y, xv, yv, config, log)
+            m = predictor_metrics(model, xv, yv)
+        m["train_seconds"] = time.perf_counter() - t0
+        metrics[kind] = m
+        histories[kind] = hist
+        networks.save(out / kind, model, extra)
+    metrics["history"] = histories
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
+    return metrics
+
+
+def plots(out: str | Path, data: str | Path, config: TrainConfig) -> list[Path]:
+    """Loss curves and the classifier's validation ROC curve as PNGs (needs the viz extra)."""
+    from mjxplan import viz
+    out = Path(out)
+    metrics = json.loads((out / "metrics.json").read_text())
+    paths = [viz.loss_png(out / "loss.png", metrics["history"])]
+    if (out / "classifier").exists():
+        arrays, _ = dataset.load(data)
+        _, va = _split(arrays, config.val_transitions)
+        model = networks.load(out / "classifier", "classifier")
+        logits = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(va["features"])))[:, 0]
+        fpr, tpr = roc_curve(va["label"], logits)
+        paths.append(viz.roc_png(out / "roc.png", fpr, tpr, metrics["classifier"]["roc_auc"]))
+    return paths
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m mjxplan.train",
+                                description="Train the feasibility classifier and the state "
+                                            "predictor / target-adjustment network.")
+    p.add_argument("--data", required=True, help="dataset directory (python -m mjxplan.collect)")
+    p.add_argument("--val-data", help="separate validation dataset (default: the last "
+                                      "--val-transitions rows of --data)")
+    p.add_argument("--out", required=True, help="output directory for checkpoints and metrics")
+    p.add_argument("--networks", default="classifier,predictor",
+                   help="which networks to train (default %(default)s)")
+    for f in dataclasses.fields(TrainConfig):
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default,
+                       help=f"(default %(default)s)")
+    p.add_argument("--plots", action="store_true", help="loss and ROC PNGs (viz extra)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    config = TrainConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)})
+    kinds = tuple(k.strip() for k in args.networks.split(",") if k.strip())
+    bad = [k for k in kinds if k not in networks.KINDS]
+    if bad or not kinds:
+        print(f"error: unknown network(s) {', '.join(bad) or '(none)'}; expected "
+              f"{', '.join(networks.KINDS)}", file=sys.stderr)
+        return 2
+    if config.epochs <= 0 or config.batch_size <= 0 or config.lr <= 0:
+        print("error: --epochs, --batch-size and --lr must be positive", file=sys.stderr)
+        return 2
+    try:
+        m = train(args.data, args.out, config, args.val_data, kinds,
+                  log=lambda s: print(s, file=sys.stderr, flush=True))
+        if args.plots:
+            for p in plots(args.out, args.data, config):
+                print(f"wrote {p}")
+    except (dataset.DatasetError, networks.CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"trained on {m['train_transitions']:,} transitions, validated on "
+          f"{m['val_transitions']:,} ({m['gait']}); checkpoints in {args.out}")
+    if "classifier" in m:
+        c = m["classifier"]
+        print(f"  classifier: ROC AUC {c['roc_auc']:.3f}  accuracy {c['accuracy']:.3f}  "
+              f"precision/recall at p>={c['threshold']}: {c['precision_at_threshold']:.3f} / "
+              f"{c['recall_at_threshold']:.3f}")
+    if "predictor" in m:
+        p = m["predictor"]
+        for g in GROUPS:
+            print(f"  predictor MAE {g}: {p['mae ' + g]:.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
