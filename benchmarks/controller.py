@@ -33,6 +33,8 @@ from mjxplan import robot as robot_lib
 from mjxplan import rollout
 
 GAITS = ("jump", "trot")
+#: The gaits the accuracy and adjustment sections run (``--gaits``).
+GAITS_SELECTED = list(GAITS)
 
 
 def _batched_rollout(go2, cfg):
@@ -83,7 +85,7 @@ def _config_note() -> str:
 
 def accuracy(go2, n_plans: int, n_transitions: int, seed: int) -> None:
     rows = []
-    for gait in GAITS:
+    for gait in GAITS_SELECTED:
         cfg = _config(gait)
         run = _batched_rollout(go2, cfg)
         params = ctrl.default_params(go2)
@@ -183,6 +185,37 @@ def throughput(go2, batch: int, gait: str, transitions: int) -> None:
                               f"{cfg.controller.mpc.iterations} {cfg.controller.mpc.solver.upper()} iterations."))
 
 
+def adjustment(go2, n_plans: int, n_transitions: int, seed: int, checkpoints: str | None) -> None:
+    """Contact error with and without the learned target adjustment, same plans, one run."""
+    from pathlib import Path
+
+    from mjxplan import networks
+    rows = []
+    for gait in GAITS_SELECTED:
+        cfg = _config(gait)
+        params = ctrl.default_params(go2)
+        feet = rollout.start_feet(go2, params)
+        plans = rollout.random_plans(jax.random.key(seed), feet, n_plans, n_transitions)
+        path = (Path(checkpoints) / gait / "predictor" if checkpoints
+                else networks.default_checkpoint(gait, "predictor"))
+        model = networks.load(path, "predictor")
+        for name, fn in (("off", None), ("on", networks.adjustment_fn(model))):
+            run = jax.jit(jax.vmap(lambda p, prm: rollout.rollout(go2, cfg, prm, p,
+                                                                  residual_fn=fn)))
+            tr = jax.block_until_ready(run(plans, _tile(params, n_plans)))
+            s = _summarize(tr)
+            rows.append([gait, name, n_plans, f"{100 * s['transition_success']:.1f}",
+                         f"{s['err_mean']:.2f}", f"{s['err_median']:.2f}", f"{s['err_p95']:.2f}"])
+            print(rows[-1], flush=True)
+    print(common.append(
+        "Learned target adjustment on flat ground (same random plans, off vs on)",
+        ["gait", "adjustment", "plans", "transition success %", "contact err mean cm",
+         "median cm", "p95 cm"], rows,
+        notes=f"Plans as in the accuracy table ({n_transitions} transitions, seed {seed}); "
+              "predictor checkpoints: " + (checkpoints or "shipped (assets/checkpoints)") +
+              ". " + _config_note()))
+
+
 def pictures(go2, seed: int, out_dir: str) -> None:
     """Top-down pictures of one random 10-transition plan per gait (docs/controller_GAIT.png)."""
     from mjxplan import viz
@@ -211,6 +244,10 @@ def main(argv=None) -> None:
     p.add_argument("--throughput-transitions", type=int, default=10,
                    help="transitions per plan in the throughput section (plus one settle cycle)")
     p.add_argument("--replan-steps", type=int, help="override the gaits' MPC re-plan interval")
+    p.add_argument("--checkpoints", help="adjustment section: directory with GAIT/predictor "
+                                         "checkpoints (default: the shipped ones)")
+    p.add_argument("--gaits", default="jump,trot", help="gaits of the accuracy and "
+                                                           "adjustment sections")
     p.add_argument("--mpc-iterations", type=int, help="override the MPC iteration count")
     args = p.parse_args(argv)
     if args.replan_steps:
@@ -218,6 +255,7 @@ def main(argv=None) -> None:
     if args.mpc_iterations:
         OVERRIDES["iterations"] = args.mpc_iterations
     go2 = robot_lib.load()
+    GAITS_SELECTED[:] = args.gaits.split(",")
     sections = args.sections.split(",")
     if "accuracy" in sections:
         accuracy(go2, args.plans, args.transitions, args.seed)
@@ -225,6 +263,8 @@ def main(argv=None) -> None:
         envelope(go2, args.envelope_png, args.envelope_reps, args.seed)
     if "pictures" in sections:
         pictures(go2, args.seed, args.pictures_dir)
+    if "adjustment" in sections:
+        adjustment(go2, args.plans, args.transitions, args.seed, args.checkpoints)
     if "throughput" in sections:
         for gait in args.throughput_gaits.split(","):
             for b in args.batch:
