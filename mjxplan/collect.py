@@ -13,10 +13,10 @@ Plan distribution (why): the search asks the classifier about every stone within
 foot, so transitions must cover forward, backward, lateral and diagonal displacements, with
 independent per-foot offsets and stone-height differences, up to and past what the controller
 can do (its measured envelope is 100 % up to 0.35 m forward x 0.15 m lateral; failures come
-from longer, wider or more scattered steps). Defaults: a stance step of U(-0.10, 0.45) m
-forward and U(-0.25, 0.25) m lateral per transition, per-foot offsets U(-0.08, 0.08) m per axis,
-target heights U(-0.04, 0.04) m; the label balance they give is printed and kept in the
-manifest.
+from longer, wider or more scattered steps). Defaults (``PLANS``), jump: a stance step of
+U(-0.10, 0.45) m forward and U(-0.25, 0.25) m lateral per transition, per-foot offsets
+U(-0.08, 0.08) m per axis, target heights U(-0.04, 0.04) m; trot: wider (see ``PLANS``). The
+label balance is printed in the closing summary and measured in BENCHMARKS.md.
 
     python -m mjxplan.collect --gait jump --transitions 3000 --num-envs 64 --out data/jump_small
 """
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -37,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxplan import cli
 from mjxplan import controller as ctrl
 from mjxplan import dataset
 from mjxplan import gait as gait_lib
@@ -62,6 +64,20 @@ class PlanDistribution:
     height: float = 0.04
 
 
+#: Per-gait defaults: the trot tolerates longer and more scattered steps than the jump, so its
+#: distribution is wider to keep the label balance near the middle (measured: with the jump's
+#: ranges the trot succeeded on 96 % of transitions).
+PLANS = {
+    "jump": PlanDistribution(),
+    "trot": PlanDistribution(forward_min=-0.15, forward_max=0.60, lateral=0.35,
+                             perturbation=0.12, height=0.05),
+}
+
+
+def default_plans(gait: str) -> PlanDistribution:
+    return PLANS.get(gait, PlanDistribution())
+
+
 @dataclasses.dataclass(frozen=True)
 class CollectConfig:
     """What a collection run makes (recorded in the manifest; a resume must match it)."""
@@ -71,7 +87,11 @@ class CollectConfig:
     num_envs: int = 64
     plan_length: int = 16
     seed: int = 0
-    plans: PlanDistribution = PlanDistribution()
+    plans: PlanDistribution | None = None
+
+    def __post_init__(self):
+        if self.plans is None:
+            object.__setattr__(self, "plans", default_plans(self.gait))
 
     @property
     def per_round(self) -> int:
@@ -139,14 +159,28 @@ class Collector:
     def key(self, round_index: int) -> jax.Array:
         return jax.random.fold_in(jax.random.key(self.config.seed), round_index)
 
+    def compile(self) -> float:
+        """Compiles the round for the local devices; returns the seconds it took (0 when
+        already compiled)."""
+        if self._compiled is not None:
+            return 0.0
+        t0 = time.perf_counter()
+        plans = jax.device_put(self._plans(self.key(0)), self._sharding)
+        self._compiled = self._envs.lower(plans).compile()
+        self.compile_seconds = time.perf_counter() - t0
+        return self.compile_seconds
+
     def run_round(self, round_index: int) -> dict[str, np.ndarray]:
         """The shard arrays of one round (flattened [B * T, ...], environment-major)."""
+        self.compile()
         plans = jax.device_put(self._plans(self.key(round_index)), self._sharding)
-        if self._compiled is None:
-            t0 = time.perf_counter()
-            self._compiled = self._envs.lower(plans).compile()
-            self.compile_seconds = time.perf_counter() - t0
         return _flatten(jax.device_get(self._compiled(plans)))
+
+
+@functools.lru_cache(maxsize=4)
+def _collector(config: CollectConfig) -> Collector:
+    """Collectors are cached per config: a resumed run in the same process does not recompile."""
+    return Collector(config)
 
 
 def _existing_shard_ok(path: Path, rows: int) -> bool:
@@ -180,16 +214,16 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True,
             if not _existing_shard_ok(dataset.shard_path(out, k), config.per_round)]
     if max_rounds is not None:
         todo = todo[:max_rounds]
-    collector = Collector(config) if todo else None
-    bar = _progress(config, len(todo), progress)
     t_start = time.perf_counter()
+    collector = _collector(config) if todo else None
+    compile_seconds = collector.compile() if collector else 0.0
+    bar = _progress(config, len(todo), progress)
     run_seconds = 0.0
     for k in todo:
         t0 = time.perf_counter()
         arrays = collector.run_round(k)
         dataset.write_shard(dataset.shard_path(out, k), arrays)
-        run_seconds += time.perf_counter() - t0 - (collector.compile_seconds if k == todo[0]
-                                                   else 0.0)
+        run_seconds += time.perf_counter() - t0
         if bar is not None:
             bar.update(config.per_round)
     if bar is not None:
@@ -197,7 +231,7 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True,
     wall = time.perf_counter() - t_start
     summary = summarize(out)
     summary.update(new_shards=len(todo), wall_seconds=wall,
-                   compile_seconds=collector.compile_seconds if collector else 0.0,
+                   compile_seconds=compile_seconds,
                    run_seconds=run_seconds,
                    transitions_per_second=(len(todo) * config.per_round / run_seconds
                                            if run_seconds > 0 else float("nan")),
@@ -245,44 +279,25 @@ def summarize(out: str | Path) -> dict[str, Any]:
 # CLI.
 
 
-def _positive_int(name):
-    def parse(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be positive, got {v}")
-        return v
-    return parse
-
-
-def _int(name):
-    def parse(s):
-        try:
-            return int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-    return parse
-
-
 def parser() -> argparse.ArgumentParser:
     d = CollectConfig()
-    p = argparse.ArgumentParser(prog="python -m mjxplan.collect",
+    p = cli.Parser(prog="python -m mjxplan.collect",
                                 description="Collect randomized flat-ground transitions.")
     p.add_argument("--gait", default=d.gait, help="jump or trot (default %(default)s)")
-    p.add_argument("--transitions", type=_positive_int("--transitions"), default=d.transitions,
+    p.add_argument("--transitions", type=cli.integer("--transitions", True), default=d.transitions,
                    help="transitions to record (default %(default)s)")
-    p.add_argument("--num-envs", type=_positive_int("--num-envs"), default=d.num_envs,
+    p.add_argument("--num-envs", type=cli.integer("--num-envs", True), default=d.num_envs,
                    help="parallel environments per round (default %(default)s)")
-    p.add_argument("--plan-length", type=_positive_int("--plan-length"), default=d.plan_length,
+    p.add_argument("--plan-length", type=cli.integer("--plan-length", True), default=d.plan_length,
                    help="transitions per environment per round (default %(default)s)")
-    p.add_argument("--seed", type=_int("--seed"), default=d.seed)
+    p.add_argument("--seed", type=cli.integer("--seed"), default=d.seed)
     p.add_argument("--out", required=True, help="dataset directory (created; resumed if it "
                                                  "holds a partial run with the same arguments)")
     for f in dataclasses.fields(PlanDistribution):
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=float, default=f.default,
-                       help=f"plan distribution: {f.name} (default %(default)s)")
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=float, default=None,
+                       help=f"plan distribution: {f.name} (default: the gait's, "
+                            f"jump {getattr(PLANS['jump'], f.name)}, "
+                            f"trot {getattr(PLANS['trot'], f.name)})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -294,8 +309,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    plans = PlanDistribution(**{f.name: getattr(args, f.name)
-                                for f in dataclasses.fields(PlanDistribution)})
+    plans = dataclasses.replace(default_plans(args.gait), **{
+        f.name: getattr(args, f.name) for f in dataclasses.fields(PlanDistribution)
+        if getattr(args, f.name) is not None})
     config = CollectConfig(gait=args.gait, transitions=args.transitions,
                            num_envs=args.num_envs, plan_length=args.plan_length,
                            seed=args.seed, plans=plans)

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mjxplan import cli
 from mjxplan import dataset
 from mjxplan import networks
 
@@ -252,7 +253,7 @@ def plots(out: str | Path, data: str | Path, config: TrainConfig) -> list[Path]:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m mjxplan.train",
+    p = cli.Parser(prog="python -m mjxplan.train",
                                 description="Train the feasibility classifier and the state "
                                             "predictor / target-adjustment network.")
     p.add_argument("--data", required=True, help="dataset directory (python -m mjxplan.collect)")

@@ -1,0 +1,167 @@
+"""Dataset features, resumable collection, and training on a tiny dataset (CPU).
+
+One tiny collection config (2 environments x 2 transitions per round, 3 rounds) is compiled
+once for the module and shared by the resume test and the training tests.
+"""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxplan import collect
+from mjxplan import dataset
+from mjxplan import networks
+from mjxplan import train
+from mjxplan.robot import RobotState
+
+TINY = collect.CollectConfig(gait="jump", transitions=11, num_envs=2, plan_length=2, seed=3)
+
+
+def _state(pos, yaw, linvel, angvel, q):
+    quat = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    return RobotState(pos=jnp.asarray(pos), quat=jnp.asarray(quat), linvel=jnp.asarray(linvel),
+                      angvel=jnp.asarray(angvel), q=jnp.asarray(q), dq=jnp.zeros((4, 3)),
+                      com=jnp.asarray(pos), foot_contact=jnp.ones(4, bool),
+                      mass_matrix=jnp.eye(18), bias=jnp.zeros(18))
+
+
+def test_features_match_a_hand_computation():
+    yaw = 0.3
+    pos = np.array([1.0, -2.0, 0.3])
+    q = np.arange(12, dtype=float).reshape(4, 3) / 10
+    rs = _state(pos, yaw, [0.5, 0.1, 0.0], [0.0, 0.0, 0.2], q)
+    feet = pos + np.array([[0.2, 0.15, -0.3], [0.2, -0.15, -0.3], [-0.2, 0.15, -0.3],
+                           [-0.2, -0.15, -0.3]])
+    targets = feet + np.array([0.1, 0.0, 0.02])
+    f = np.asarray(dataset.transition_features(rs, jnp.asarray(feet), jnp.asarray(targets)))
+    c, s = np.cos(yaw), np.sin(yaw)
+    world_to_b = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])        # R_z(yaw)^T
+    expected = np.concatenate([[1, 0, 0, 0], q.ravel(), world_to_b @ [0.5, 0.1, 0.0],
+                               world_to_b @ [0.0, 0.0, 0.2],
+                               ((feet - pos) @ world_to_b.T).ravel(),
+                               ((targets - pos) @ world_to_b.T).ravel()])
+    assert f.shape == (46,)
+    np.testing.assert_allclose(f, expected, atol=1e-6)
+    assert dataset.FEATURE_NAMES[34] == "target_FL_x"
+
+
+def test_reframe_state_chains_frames():
+    rs = _state([0, 0, 0.3], 0.5, [0.3, 0.2, 0.0], [0.1, 0.0, 0.3], np.zeros((4, 3)))
+    own = dataset.state_in_frame(rs, 0.5)
+    in_b = dataset.state_in_frame(rs, 0.2)                            # an earlier frame
+    back, dyaw = dataset.reframe_state(in_b)
+    np.testing.assert_allclose(float(dyaw), 0.3, atol=1e-6)
+    np.testing.assert_allclose(back, own, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    root = tmp_path_factory.mktemp("collect")
+    collect.collect(TINY, root / "full", progress=False)
+    return root
+
+
+def test_interrupted_collection_resumes_to_the_same_dataset(collected):
+    part = collected / "part"
+    s1 = collect.collect(TINY, part, progress=False, max_rounds=1)       # "interrupted"
+    assert s1["shards_done"] == 1 and not s1["complete"]
+    (part / "shard_00001.npz.tmp.npz").write_bytes(b"half-written")      # a killed write
+    s2 = collect.collect(TINY, part, progress=False)
+    assert s2["new_shards"] == TINY.rounds - 1 and s2["complete"]
+    a, _ = dataset.load(part)
+    b, manifest = dataset.load(collected / "full")
+    assert len(b["label"]) == TINY.transitions
+    for k in dataset.FIELDS:
+        np.testing.assert_array_equal(a[k], b[k])
+    assert manifest["gait"] == "jump" and manifest["shards"] == TINY.rounds
+    assert np.isfinite(b["features"]).all()
+
+
+def test_resume_with_other_arguments_is_refused(collected):
+    other = collect.CollectConfig(gait="jump", transitions=11, num_envs=2, plan_length=2, seed=4)
+    with pytest.raises(dataset.DatasetError, match="other arguments"):
+        collect.collect(other, collected / "full", progress=False)
+
+
+def test_damaged_shard_is_reported(collected, tmp_path):
+    d = tmp_path / "ds"
+    shutil.copytree(collected / "full", d)
+    (d / "shard_00000.npz").write_bytes(b"garbage")
+    with pytest.raises(dataset.DatasetError, match="cannot read shard"):
+        dataset.load(d)
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["--gait", "gallop"], "unknown gait"),
+    (["--transitions", "0"], "must be positive"),
+    (["--seed", "x1"], "must be an integer"),
+    (["--num-envs", "-3"], "must be positive"),
+])
+def test_collect_cli_bad_arguments(tmp_path, args, expect):
+    r = subprocess.run([sys.executable, "-m", "mjxplan.collect", "--out", str(tmp_path / "o"),
+                        *args], capture_output=True, text=True)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+
+
+# ------------------------------------------------------------------------------------------
+# Training.
+
+
+@pytest.fixture(scope="module")
+def trained(collected):
+    out = collected / "run"
+    cfg = train.TrainConfig(epochs=2, batch_size=4, val_transitions=3)
+    m = train.train(collected / "full", out, cfg, log=None)
+    return out, m
+
+
+def test_training_writes_checkpoints_and_metrics(trained):
+    out, m = trained
+    assert (out / "metrics.json").exists()
+    assert set(m) >= {"classifier", "predictor"}
+    clf = networks.load(out / "classifier", "classifier")
+    pred = networks.load(out / "predictor", "predictor")
+    state, feet, targets = jnp.zeros((5, 22)), jnp.zeros((5, 4, 3)), jnp.ones((5, 4, 3))
+    logits = jax.jit(networks.score_transitions)(clf, state, feet, targets)
+    assert logits.shape == (5,) and jnp.isfinite(logits).all()
+    nxt, res = jax.jit(jax.vmap(networks.predict_transition, in_axes=(None, 0, 0, 0)))(
+        pred, state, feet, targets)
+    assert nxt.shape == (5, 22) and res.shape == (5, 4, 3)
+
+
+def test_checkpoint_errors_are_one_line(trained, tmp_path):
+    out, _ = trained
+    with pytest.raises(networks.CheckpointError, match="holds a classifier"):
+        networks.load(out / "classifier", "predictor")
+    with pytest.raises(networks.CheckpointError, match="not found"):
+        networks.load(tmp_path / "nothing")
+    bad = tmp_path / "schema"
+    shutil.copytree(out / "classifier", bad)
+    meta = json.loads((bad / "meta" / "metadata").read_text())
+    (bad / "meta" / "metadata").write_text(json.dumps({**meta, "feature_schema": 99}))
+    with pytest.raises(networks.CheckpointError, match="feature schema 99") as e:
+        networks.load(bad)
+    assert "\n" not in str(e.value)
+    broken = tmp_path / "broken"
+    shutil.copytree(out / "predictor", broken)
+    for f in (broken / "arrays").rglob("*"):
+        if f.is_file() and f.stat().st_size > 0 and "metadata" not in f.name:
+            f.write_bytes(b"\0" * 7)
+    with pytest.raises(networks.CheckpointError) as e:
+        networks.load(broken)
+    assert "\n" not in str(e.value)
+
+
+def test_roc_auc():
+    y = np.array([0, 0, 1, 1, 1, 0], bool)
+    assert train.roc_auc(y, np.array([0.1, 0.2, 0.8, 0.9, 0.7, 0.3])) == 1.0
+    assert train.roc_auc(y, np.array([0.9, 0.8, 0.1, 0.2, 0.3, 0.7])) == 0.0
+    assert train.roc_auc(y, np.zeros(6)) == 0.5
