@@ -87,7 +87,7 @@ def heading_yaw(quat: jax.Array) -> jax.Array:
     return wbc.quat_to_euler(quat)[2]
 
 
-def _rot_z(yaw: jax.Array) -> jax.Array:
+def rot_z(yaw: jax.Array) -> jax.Array:
     c, s = jnp.cos(yaw), jnp.sin(yaw)
     z = jnp.zeros_like(c)
     return jnp.array([[c, -s, z], [s, c, z], [z, z, z + 1]])
@@ -95,18 +95,18 @@ def _rot_z(yaw: jax.Array) -> jax.Array:
 
 def to_frame(points: jax.Array, origin: jax.Array, yaw: jax.Array) -> jax.Array:
     """World points [..., 3] -> the frame at ``origin`` [3] rotated by ``yaw`` about z."""
-    return (points - origin) @ _rot_z(yaw)
+    return (points - origin) @ rot_z(yaw)
 
 
 def from_frame(points: jax.Array, origin: jax.Array, yaw: jax.Array) -> jax.Array:
     """Inverse of ``to_frame``."""
-    return points @ _rot_z(yaw).T + origin
+    return points @ rot_z(yaw).T + origin
 
 
 def state_in_frame(rs: RobotState, yaw: jax.Array) -> jax.Array:
     """[22] state of ``rs`` in a frame of heading ``yaw`` (orientation relative to it)."""
     q_rel = _canonical(_quat_mul(_yaw_quat(-yaw), rs.quat))
-    r = _rot_z(yaw)
+    r = rot_z(yaw)
     return jnp.concatenate([q_rel, rs.q.reshape(12), rs.linvel @ r, rs.angvel @ r])
 
 
@@ -139,7 +139,7 @@ def reframe_state(next_state: jax.Array) -> tuple[jax.Array, jax.Array]:
     q = next_state[:4] / jnp.linalg.norm(next_state[:4])
     dyaw = heading_yaw(q)
     q_own = _canonical(_quat_mul(_yaw_quat(-dyaw), q))
-    r = _rot_z(dyaw)
+    r = rot_z(dyaw)
     return jnp.concatenate([q_own, next_state[4:16], next_state[16:19] @ r,
                             next_state[19:22] @ r]), dyaw
 

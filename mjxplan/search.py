@@ -1,0 +1,475 @@
+"""Monte Carlo tree search over stepping stones with kinematic and learned dynamic pruning, and
+batched verification of candidate plans in MJX (DESIGN.md §8; the paper's Algorithms 1-2).
+
+A search state is the stone under each foot (FL, FR, RL, RR). One iteration:
+
+1. Selection: from the root, unvisited children first (highest heuristic), else the highest UCB
+   ``W/N + C sqrt(ln N_parent / N)``.
+2. Expansion: the successors are the Cartesian product of each foot's stones within ``reach`` of
+   its current stone, minus the kinematically infeasible ones (``kinematic_mask``: two feet on
+   one stone, crossing legs, a stance the legs cannot span, a transition too long) and, for the
+   ``dyn`` method, the dynamically infeasible ones: the state predictor carries the robot's
+   state down the search path and the classifier scores **all surviving successors in one
+   jitted batch** (``score_successors``); those with ``sigmoid(logit / 5) < t_feasible`` go.
+3. Simulation: ``n_sim`` greedy steps along ``h = h_goal + alpha h_safety + beta h_accuracy``;
+   the reward is the last maximum h*. A simulation that reaches the goal yields a candidate
+   plan.
+4. Backup of the reward along the path.
+
+Candidates are gathered over ``iterations_per_round`` iterations and verified together in one
+batched ``terrain.verify`` call (with learned target adjustment when ``adjust``); a failed plan
+backs up -h*, the first verified plan ends the search.
+
+Shape legend: ``S`` stones, ``M`` successors, ``T`` transitions, ``4`` feet.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxplan import dataset
+from mjxplan import networks
+from mjxplan import robot as robot_lib
+from mjxplan import terrain as terrain_lib
+from mjxplan import wbc
+
+METHODS = ("kin", "dyn")
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """Search settings (the CLI is generated from these fields).
+
+    Attributes:
+      gait: "jump" or "trot".
+      method: "kin" (kinematic pruning only) or "dyn" (kinematic + learned dynamic pruning).
+      adjust: learned target adjustment in the verification rollouts.
+      alpha, beta: weights of h_safety and h_accuracy.
+      max_iterations: iteration budget.
+      ucb_c: UCB exploration constant.
+      n_sim: greedy simulation steps.
+      t_feasible: pruning threshold on sigmoid(logit / 5).
+      reach_factor: a foot may move to stones within this x the straight-leg reach.
+      stance_tolerance: largest horizontal distance (m) of a foot from its nominal place
+        relative to the stance centroid.
+      min_width, min_length: smallest left-right and front-rear foot separations (m).
+      max_centroid_step: largest stance-centroid displacement per transition (m).
+      max_transitions: plans are padded (standing on the goal) to this many transitions for
+        verification; longer paths are not verified.
+      iterations_per_round: iterations between batched verification calls.
+      max_candidates: verify at once when this many candidates are pending.
+    """
+
+    gait: str = "jump"
+    method: str = "dyn"
+    adjust: bool = True
+    alpha: float = 0.0
+    beta: float = 0.0
+    max_iterations: int = 10000
+    ucb_c: float = 0.01
+    n_sim: int = 2
+    t_feasible: float = 0.65
+    reach_factor: float = 0.55
+    stance_tolerance: float = 0.12
+    min_width: float = 0.08
+    min_length: float = 0.20
+    max_centroid_step: float = 0.25
+    max_transitions: int = 8
+    iterations_per_round: int = 16
+    max_candidates: int = 8
+
+
+# --------------------------------------------------------------------------------------------
+# Successors and kinematic pruning (numpy, per node).
+
+
+def straight_leg_reach(robot: robot_lib.Robot) -> float:
+    """Thigh plus shank length (m)."""
+    kin = robot.kin
+    return float(np.linalg.norm(np.asarray(kin.calf)[0]) + np.linalg.norm(np.asarray(kin.foot)[0]))
+
+
+def neighbour_table(terrain: terrain_lib.Terrain, reach: float) -> list[np.ndarray]:
+    """For every stone, the present stones whose centre is within ``reach`` (xy), itself
+    included."""
+    c = np.asarray(terrain.centers)[:, :2]
+    present = np.asarray(terrain.present)
+    d = np.linalg.norm(c[:, None] - c[None], axis=-1)
+    return [np.where(present & (d[i] <= reach))[0] for i in range(len(c))]
+
+
+def kinematic_mask(centers: np.ndarray, current: np.ndarray, successors: np.ndarray,
+                   nominal_xy: np.ndarray, config: SearchConfig) -> dict[str, np.ndarray]:
+    """Kinematic pruning rules for successors [M, 4] of the state ``current`` [4].
+
+    Returns a dict of [M] bool arrays, True where the rule *rejects*: ``shared_stone``,
+    ``crossing``, ``stance`` (a foot too far from its nominal place around the stance
+    centroid), ``too_long`` (the centroid moves more than ``max_centroid_step``), and
+    ``no_move`` (the state itself).
+    """
+    p = centers[successors][..., :2]                                    # [M, 4, 2]
+    s = np.sort(successors, axis=-1)
+    shared = np.any(s[:, 1:] == s[:, :-1], axis=-1)
+    fl, fr, rl, rr = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
+    crossing = ((fl[:, 1] - fr[:, 1] < config.min_width) | (rl[:, 1] - rr[:, 1] < config.min_width)
+                | (fl[:, 0] - rl[:, 0] < config.min_length)
+                | (fr[:, 0] - rr[:, 0] < config.min_length))
+    centroid = p.mean(1)
+    rel = p - centroid[:, None]
+    stance = np.any(np.linalg.norm(rel - nominal_xy, axis=-1) > config.stance_tolerance, axis=-1)
+    c0 = centers[current][:, :2].mean(0)
+    too_long = np.linalg.norm(centroid - c0, axis=-1) > config.max_centroid_step
+    no_move = np.all(successors == current, axis=-1)
+    return {"shared_stone": shared, "crossing": crossing, "stance": stance,
+            "too_long": too_long, "no_move": no_move}
+
+
+def successors(neighbours: list[np.ndarray], centers: np.ndarray, current: np.ndarray,
+               nominal_xy: np.ndarray, config: SearchConfig) -> np.ndarray:
+    """Kinematically feasible successor states [M, 4] of ``current`` [4]."""
+    grids = np.meshgrid(*[neighbours[int(i)] for i in current], indexing="ij")
+    cand = np.stack([g.ravel() for g in grids], axis=-1)
+    bad = kinematic_mask(centers, current, cand, nominal_xy, config)
+    keep = ~np.any(np.stack(list(bad.values())), axis=0)
+    return cand[keep]
+
+
+# --------------------------------------------------------------------------------------------
+# Heuristics and the batched learned scoring.
+
+
+def h_goal(centers: jax.Array, succ: jax.Array, goal: jax.Array, d_max: float) -> jax.Array:
+    """sigma(5 * mean_j(1 - |c_s'[j] - c_goal[j]| / d_max)) for successors [..., 4]."""
+    d = jnp.linalg.norm(centers[succ] - centers[goal], axis=-1)
+    return jax.nn.sigmoid(5.0 * jnp.mean(1.0 - d / d_max, axis=-1))
+
+
+def h_safety(logits: jax.Array) -> jax.Array:
+    return jax.nn.sigmoid(logits / 5.0)
+
+
+def h_accuracy(residual: jax.Array) -> jax.Array:
+    """sigma((1 / (sum_j |residual_j| + 1e-12)) / 5) for residuals [..., 4, 3]."""
+    total = jnp.sum(jnp.linalg.norm(residual, axis=-1), axis=-1)
+    return jax.nn.sigmoid((1.0 / (total + 1e-12)) / 5.0)
+
+
+def score_successors(classifier: networks.TrainedModel, predictor: networks.TrainedModel,
+                     kin: robot_lib.LegKinematics, foot_radius: float, state: jax.Array,
+                     base_pos: jax.Array, yaw: jax.Array, feet: jax.Array,
+                     targets: jax.Array) -> dict[str, jax.Array]:
+    """Scores M successor transitions from one predicted robot state, in one batch.
+
+    Args:
+      state: [22] predicted robot state in its own heading frame.
+      base_pos: [3], yaw: [] predicted base position and heading (world).
+      feet: [4, 3] current contact points (world).
+      targets: [M, 4, 3] successor contact points (world).
+
+    Returns:
+      logits [M]; residual [M, 4, 3] (base-frame axes); and each successor's predicted
+      ``next_state`` [M, 22] (own frame), ``next_pos`` [M, 3], ``next_yaw`` [M]. The base
+      position after a transition is the mean over the feet of target - R FK(q) (paper eq. 1).
+    """
+    feet_b = dataset.to_frame(feet, base_pos, yaw)
+    tgt_b = dataset.to_frame(targets, base_pos, yaw)
+    m = targets.shape[0]
+    st = jnp.broadcast_to(state, (m, dataset.STATE_DIM))
+    fb = jnp.broadcast_to(feet_b, (m, 4, 3))
+    logits = networks.score_transitions(classifier, st, fb, tgt_b)
+    nxt, residual = networks.predict_transition(predictor, st, fb, tgt_b)
+
+    def pose(ns, tgt):
+        own, dyaw = dataset.reframe_state(ns)
+        q_rel = ns[:4] / jnp.linalg.norm(ns[:4])
+        rot = dataset.rot_z(yaw) @ wbc.quat_to_mat(q_rel)                   # world
+        q = ns[4:16].reshape(4, 3)
+        centres = tgt + jnp.asarray([0.0, 0.0, foot_radius])
+        fk = robot_lib.forward_kinematics(kin, q)                           # [4, 3] base frame
+        pos = jnp.mean(centres - fk @ rot.T, axis=0)
+        return own, pos, yaw + dyaw
+
+    own, pos, new_yaw = jax.vmap(pose)(nxt, targets)
+    return {"logits": logits, "residual": residual, "next_state": own, "next_pos": pos,
+            "next_yaw": new_yaw}
+
+
+# --------------------------------------------------------------------------------------------
+# The tree.
+
+
+@dataclasses.dataclass
+class _Node:
+    stones: tuple
+    parent: int
+    depth: int
+    h: float = 0.0
+    visits: int = 0
+    value: float = 0.0
+    children: list | None = None          # None: not expanded
+    state: Any = None                     # predicted robot state (22), own frame
+    pos: Any = None                       # predicted base position (world)
+    yaw: float = 0.0
+    dead: bool = False
+
+
+@dataclasses.dataclass
+class SearchResult:
+    """The outcome of one search.
+
+    Attributes:
+      success: a verified plan was found.
+      plan: [T, 4] stone indices of the plan (the verified one, else the last candidate), or
+        None.
+      footholds: [T, 4, 3] its targets (stone centres, world).
+      iterations: MCTS iterations run.
+      verification_rollouts: plans simulated in MJX.
+      verification_calls: batched verify calls.
+      wall_seconds: search time, compile of the jitted functions excluded when warm.
+      contact_error: mean contact error of the verified plan (m), NaN without one.
+      candidates_rejected: candidate plans that failed verification.
+    """
+
+    success: bool
+    plan: np.ndarray | None
+    footholds: np.ndarray | None
+    iterations: int
+    verification_rollouts: int
+    verification_calls: int
+    wall_seconds: float
+    contact_error: float
+    candidates_rejected: int
+    verification: Any = None
+
+
+class Planner:
+    """Holds the compiled pieces shared across searches (networks, scoring, verification)."""
+
+    def __init__(self, config: SearchConfig, classifier=None, predictor=None,
+                 num_stones: int = 35):
+        if config.method not in METHODS:
+            raise ValueError(f"unknown method {config.method!r}; expected one of "
+                             f"{', '.join(METHODS)}")
+        self.config = config
+        self.robot = robot_lib.load(num_stones=num_stones)
+        needs_nets = config.method == "dyn" or config.alpha or config.beta or config.adjust
+        if needs_nets:
+            classifier = classifier or networks.load_default(config.gait, "classifier")
+            predictor = predictor or networks.load_default(config.gait, "predictor")
+        self.classifier, self.predictor = classifier, predictor
+        self.reach = config.reach_factor * straight_leg_reach(self.robot)
+        nominal = np.asarray(self.robot.nominal_feet)[:, :2]
+        self.nominal_xy = nominal - nominal.mean(0)
+        self.verify_config = terrain_lib.default_verify_config(config.gait)
+        residual = networks.adjustment_fn(predictor) if config.adjust else None
+        self._residual = residual
+        self._score = None
+        if classifier is not None:
+            kin, radius = self.robot.kin, self.robot.foot_radius
+            self._score = jax.jit(lambda c, p, *a: score_successors(c, p, kin, radius, *a))
+        self._start_state = None
+
+    # -- learned scoring --------------------------------------------------------------------
+    def _bucket(self, m: int) -> int:
+        return max(16, 1 << (m - 1).bit_length())
+
+    def score(self, node: _Node, feet: np.ndarray, targets: np.ndarray) -> dict[str, np.ndarray]:
+        m = len(targets)
+        pad = self._bucket(m)
+        tg = np.concatenate([targets, np.repeat(targets[-1:], pad - m, 0)]) if pad > m else targets
+        out = self._score(self.classifier, self.predictor, jnp.asarray(node.state),
+                          jnp.asarray(node.pos), jnp.asarray(node.yaw, jnp.float32),
+                          jnp.asarray(feet, jnp.float32), jnp.asarray(tg, jnp.float32))
+        return {k: np.asarray(v)[:m] for k, v in out.items()}
+
+    def start_state(self, terrain: terrain_lib.Terrain):
+        """Predicted-state root: standing still on the start stones."""
+        qpos, _ = terrain_lib.start_qpos(self.robot, terrain)
+        qpos = np.asarray(qpos)
+        b = self.robot.ids.qpos_base
+        q = qpos[self.robot.ids.joint_qpos].ravel()
+        state = np.concatenate([[1.0, 0, 0, 0], q, np.zeros(6)]).astype(np.float32)
+        return state, qpos[b:b + 3].astype(np.float32), 0.0
+
+    # -- the search -------------------------------------------------------------------------
+    def search(self, terrain: terrain_lib.Terrain) -> SearchResult:
+        cfg = self.config
+        t0 = time.perf_counter()
+        centers = np.asarray(terrain.centers)
+        present = np.asarray(terrain.present)
+        goal = tuple(int(i) for i in np.asarray(terrain.goal))
+        start = tuple(int(i) for i in np.asarray(terrain.start))
+        neighbours = neighbour_table(terrain, self.reach)
+        pc = centers[present][:, :2]
+        d_max = float(np.max(np.linalg.norm(pc[:, None] - pc[None], axis=-1)))
+        goal_j = jnp.asarray(goal)
+        cj = jnp.asarray(centers)
+
+        def goal_h(succ):
+            return np.asarray(h_goal(cj, jnp.asarray(succ), goal_j, d_max))
+
+        state, pos, yaw = self.start_state(terrain)
+        nodes = [_Node(stones=start, parent=-1, depth=0, state=state, pos=pos, yaw=yaw)]
+
+        def evaluate(node):
+            """Successors of a node: stones [M, 4], h [M], and predicted states (dyn)."""
+            succ = successors(neighbours, centers, np.asarray(node.stones), self.nominal_xy, cfg)
+            if len(succ) == 0:
+                return succ, np.zeros(0), None
+            h = goal_h(succ)
+            scored = None
+            if self.classifier is not None and (cfg.method == "dyn" or cfg.alpha or cfg.beta):
+                scored = self.score(node, centers[np.asarray(node.stones)], centers[succ])
+                p = 1.0 / (1.0 + np.exp(-scored["logits"] / 5.0))
+                h = (h + cfg.alpha * p
+                     + cfg.beta * np.asarray(h_accuracy(jnp.asarray(scored["residual"]))))
+                if cfg.method == "dyn":
+                    keep = p >= cfg.t_feasible
+                    succ, h = succ[keep], h[keep]
+                    scored = {k: v[keep] for k, v in scored.items()}
+            return succ, h, scored
+
+        def expand(i):
+            node = nodes[i]
+            succ, h, scored = evaluate(node)
+            node.children = []
+            for k in range(len(succ)):
+                child = _Node(stones=tuple(int(x) for x in succ[k]), parent=i,
+                              depth=node.depth + 1, h=float(h[k]))
+                if scored is not None:
+                    child.state = scored["next_state"][k]
+                    child.pos = scored["next_pos"][k]
+                    child.yaw = float(scored["next_yaw"][k])
+                else:
+                    child.state, child.pos, child.yaw = node.state, node.pos, node.yaw
+                node.children.append(len(nodes))
+                nodes.append(child)
+            if not node.children:
+                node.dead = True
+
+        def path_to(i):
+            p = []
+            while i >= 0:
+                p.append(nodes[i].stones)
+                i = nodes[i].parent
+            return p[::-1]
+
+        def backup(i, r):
+            while i >= 0:
+                nodes[i].visits += 1
+                nodes[i].value += r
+                i = nodes[i].parent
+
+        pending: list[tuple[int, tuple, float]] = []      # (leaf node, plan, h*)
+        tried: set = set()
+        stats = {"rollouts": 0, "calls": 0, "rejected": 0}
+        found = None
+
+        def verify_pending():
+            nonlocal found
+            plans = [p for _, p, _ in pending]
+            stones = np.stack([_pad(np.asarray(p[1:]), cfg.max_transitions) for p in plans])
+            # Always max_candidates plans per call (repeats fill the batch): one compiled shape.
+            fill = np.arange(cfg.max_candidates) % len(plans)
+            footholds = centers[stones][fill]
+            v = terrain_lib.verify(self.robot, terrain, footholds, self.verify_config,
+                                   residual_fn=self._residual)
+            ok = np.asarray(v.success)
+            stats["rollouts"] += len(plans)
+            stats["calls"] += 1
+            for k, (leaf, plan, hstar) in enumerate(pending):
+                if ok[k] and found is None:
+                    found = (np.asarray(plan[1:]), footholds[k][:len(plan) - 1],
+                             float(np.asarray(v.contact_error)[k]),
+                             jax.tree.map(lambda x: np.asarray(x)[k], v))
+                elif not ok[k]:
+                    stats["rejected"] += 1
+                    backup(leaf, -hstar)
+            pending.clear()
+
+        iteration = 0
+        while iteration < cfg.max_iterations and found is None:
+            iteration += 1
+            # 1. selection
+            i = 0
+            while nodes[i].children:
+                kids = [c for c in nodes[i].children if not nodes[c].dead]
+                if not kids:
+                    nodes[i].dead = True
+                    break
+                fresh = [c for c in kids if nodes[c].visits == 0]
+                if fresh:
+                    i = max(fresh, key=lambda c: nodes[c].h)
+                    break
+                ln = math.log(max(nodes[i].visits, 1))
+                i = max(kids, key=lambda c: nodes[c].value / nodes[c].visits
+                        + cfg.ucb_c * math.sqrt(ln / nodes[c].visits))
+            if nodes[0].dead:
+                break
+            # 2. expansion
+            node = nodes[i]
+            if node.stones != goal and node.children is None:
+                expand(i)
+            # 3. simulation
+            plan = path_to(i)
+            hstar = node.h
+            sim = node
+            reached = node.stones == goal
+            for _ in range(cfg.n_sim):
+                if reached:
+                    break
+                if sim is node and node.children is not None:
+                    kids = [nodes[c] for c in node.children if not nodes[c].dead]
+                    if not kids:
+                        break
+                    best = max(kids, key=lambda n: n.h)
+                else:
+                    succ, h, scored = evaluate(sim)
+                    if len(succ) == 0:
+                        break
+                    k = int(np.argmax(h))
+                    best = _Node(stones=tuple(int(x) for x in succ[k]), parent=-1,
+                                 depth=sim.depth + 1, h=float(h[k]))
+                    if scored is not None:
+                        best.state, best.pos = scored["next_state"][k], scored["next_pos"][k]
+                        best.yaw = float(scored["next_yaw"][k])
+                    else:
+                        best.state, best.pos, best.yaw = sim.state, sim.pos, sim.yaw
+                hstar = best.h
+                plan.append(best.stones)
+                sim = best
+                reached = best.stones == goal
+            # 4. backup (candidates wait for verification)
+            key = tuple(plan)
+            if reached and len(plan) - 1 <= cfg.max_transitions and key not in tried:
+                tried.add(key)
+                pending.append((i, key, hstar))
+                backup(i, hstar)
+            else:
+                backup(i, 0.0 if reached else hstar)
+            if pending and (len(pending) >= cfg.max_candidates
+                            or iteration % cfg.iterations_per_round == 0):
+                verify_pending()
+        if pending and found is None:
+            verify_pending()
+        wall = time.perf_counter() - t0
+        if found is not None:
+            plan, feet, err, v = found
+            return SearchResult(True, plan, feet, iteration, stats["rollouts"], stats["calls"],
+                                wall, err, stats["rejected"], v)
+        return SearchResult(False, None, None, iteration, stats["rollouts"], stats["calls"],
+                            wall, float("nan"), stats["rejected"])
+
+
+def _pad(plan: np.ndarray, length: int) -> np.ndarray:
+    """Stone plan [T, 4] padded to ``length`` transitions by standing on its last stones."""
+    if len(plan) >= length:
+        return plan[:length]
+    return np.concatenate([plan, np.repeat(plan[-1:], length - len(plan), 0)])
