@@ -145,20 +145,33 @@ def successors(neighbours: list[np.ndarray], centers: np.ndarray, current: np.nd
 # Heuristics and the batched learned scoring.
 
 
-def h_goal(centers: jax.Array, succ: jax.Array, goal: jax.Array, d_max: float) -> jax.Array:
-    """sigma(5 * mean_j(1 - |c_s'[j] - c_goal[j]| / d_max)) for successors [..., 4]."""
-    d = jnp.linalg.norm(centers[succ] - centers[goal], axis=-1)
-    return jax.nn.sigmoid(5.0 * jnp.mean(1.0 - d / d_max, axis=-1))
+def _xp(x):
+    return jnp if isinstance(x, jax.Array) else np
 
 
-def h_safety(logits: jax.Array) -> jax.Array:
-    return jax.nn.sigmoid(logits / 5.0)
+def _sigmoid(x):
+    return 1.0 / (1.0 + _xp(x).exp(-x))
 
 
-def h_accuracy(residual: jax.Array) -> jax.Array:
-    """sigma((1 / (sum_j |residual_j| + 1e-12)) / 5) for residuals [..., 4, 3]."""
-    total = jnp.sum(jnp.linalg.norm(residual, axis=-1), axis=-1)
-    return jax.nn.sigmoid((1.0 / (total + 1e-12)) / 5.0)
+def h_goal(centers, succ, goal, d_max: float):
+    """sigma(5 * mean_j(1 - |c_s'[j] - c_goal[j]| / d_max)) for successors [..., 4].
+
+    Works on numpy arrays (the search loop) and on JAX arrays (jit / vmap)."""
+    xp = _xp(centers)
+    d = xp.linalg.norm(centers[succ] - centers[goal], axis=-1)
+    return _sigmoid(5.0 * xp.mean(1.0 - d / d_max, axis=-1))
+
+
+def h_safety(logits):
+    """sigma(logit / 5): the classifier's confidence."""
+    return _sigmoid(logits / 5.0)
+
+
+def h_accuracy(residual):
+    """sigma((1 / (sum_j |residual_j| + 1e-12)) / 5) for residuals [..., 4, 3] (m)."""
+    xp = _xp(residual)
+    total = xp.sum(xp.linalg.norm(residual, axis=-1), axis=-1)
+    return _sigmoid((1.0 / (total + 1e-12)) / 5.0)
 
 
 def score_successors(classifier: networks.TrainedModel, predictor: networks.TrainedModel,
@@ -270,11 +283,34 @@ class Planner:
         self.verify_config = terrain_lib.default_verify_config(config.gait)
         residual = networks.adjustment_fn(predictor) if config.adjust else None
         self._residual = residual
+        self._verify = None
+        self.compile_seconds = 0.0
         self._score = None
         if classifier is not None:
             kin, radius = self.robot.kin, self.robot.foot_radius
             self._score = jax.jit(lambda c, p, *a: score_successors(c, p, kin, radius, *a))
         self._start_state = None
+
+    def compile(self, terrain: terrain_lib.Terrain) -> float:
+        """Compiles the batched verification for this planner's shapes (``max_candidates``
+        plans of ``max_transitions``, one terrain); returns the seconds (0 when done)."""
+        if self._verify is not None:
+            return 0.0
+        t0 = time.perf_counter()
+        cfg = self.config
+        fn = terrain_lib._verify_fn(self.robot, self.verify_config, self._residual, False)
+        from mjxplan import controller as ctrl
+        params = ctrl.default_params(self.robot)
+        plans = jnp.zeros((cfg.max_candidates, cfg.max_transitions, 4, 3), jnp.float32)
+        compiled = fn.lower(params, terrain, plans).compile()
+        self._verify = lambda t, p: compiled(params, t, jnp.asarray(p, jnp.float32))
+        if self._score is not None:                      # the usual successor-batch sizes
+            st, pos = jnp.zeros(22), jnp.zeros(3)
+            for m in (16, 32, 64, 128, 256, 512, 1024):
+                self._score(self.classifier, self.predictor, st, pos, jnp.zeros(()),
+                            jnp.zeros((4, 3)), jnp.zeros((m, 4, 3)))
+        self.compile_seconds = time.perf_counter() - t0
+        return self.compile_seconds
 
     # -- learned scoring --------------------------------------------------------------------
     def _bucket(self, m: int) -> int:
@@ -300,7 +336,9 @@ class Planner:
 
     # -- the search -------------------------------------------------------------------------
     def search(self, terrain: terrain_lib.Terrain) -> SearchResult:
+        """Searches a plan on ``terrain``; the wall time excludes compilation (``compile``)."""
         cfg = self.config
+        self.compile(terrain)
         t0 = time.perf_counter()
         centers = np.asarray(terrain.centers)
         present = np.asarray(terrain.present)
@@ -309,11 +347,10 @@ class Planner:
         neighbours = neighbour_table(terrain, self.reach)
         pc = centers[present][:, :2]
         d_max = float(np.max(np.linalg.norm(pc[:, None] - pc[None], axis=-1)))
-        goal_j = jnp.asarray(goal)
-        cj = jnp.asarray(centers)
+        goal_idx = np.asarray(goal)
 
         def goal_h(succ):
-            return np.asarray(h_goal(cj, jnp.asarray(succ), goal_j, d_max))
+            return h_goal(centers, succ, goal_idx, d_max)
 
         state, pos, yaw = self.start_state(terrain)
         nodes = [_Node(stones=start, parent=-1, depth=0, state=state, pos=pos, yaw=yaw)]
@@ -327,9 +364,8 @@ class Planner:
             scored = None
             if self.classifier is not None and (cfg.method == "dyn" or cfg.alpha or cfg.beta):
                 scored = self.score(node, centers[np.asarray(node.stones)], centers[succ])
-                p = 1.0 / (1.0 + np.exp(-scored["logits"] / 5.0))
-                h = (h + cfg.alpha * p
-                     + cfg.beta * np.asarray(h_accuracy(jnp.asarray(scored["residual"]))))
+                p = h_safety(scored["logits"])
+                h = h + cfg.alpha * p + cfg.beta * h_accuracy(scored["residual"])
                 if cfg.method == "dyn":
                     keep = p >= cfg.t_feasible
                     succ, h = succ[keep], h[keep]
@@ -379,8 +415,7 @@ class Planner:
             # Always max_candidates plans per call (repeats fill the batch): one compiled shape.
             fill = np.arange(cfg.max_candidates) % len(plans)
             footholds = centers[stones][fill]
-            v = terrain_lib.verify(self.robot, terrain, footholds, self.verify_config,
-                                   residual_fn=self._residual)
+            v = self._verify(terrain, footholds)
             ok = np.asarray(v.success)
             stats["rollouts"] += len(plans)
             stats["calls"] += 1
@@ -473,3 +508,159 @@ def _pad(plan: np.ndarray, length: int) -> np.ndarray:
     if len(plan) >= length:
         return plan[:length]
     return np.concatenate([plan, np.repeat(plan[-1:], length - len(plan), 0)])
+
+
+# --------------------------------------------------------------------------------------------
+# CLI.
+
+CSV_FIELDS = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta", "success",
+              "iterations", "verification_rollouts", "verification_calls", "wall_seconds",
+              "contact_error_cm", "plan")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """"7" -> [7]; "0-99" -> [0, ..., 99]; "1,4,9" -> [1, 4, 9]."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                a, b = part.split("-", 1)
+                lo, hi = int(a), int(b)
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise ValueError(f"--env-seed must be an integer, a range like 0-99 or a list like "
+                         f"1,4,9; got {text!r}") from None
+    return seeds
+
+
+def plan_json(result: SearchResult, terrain: terrain_lib.Terrain, meta: dict) -> dict:
+    return {"schema": "mjxplan.plan/1", **meta, "success": result.success,
+            "stones": None if result.plan is None else np.asarray(result.plan).tolist(),
+            "footholds": None if result.footholds is None else
+            np.round(np.asarray(result.footholds), 6).tolist(),
+            "iterations": result.iterations,
+            "verification_rollouts": result.verification_rollouts,
+            "wall_seconds": result.wall_seconds,
+            "contact_error_m": None if math.isnan(result.contact_error) else result.contact_error,
+            "terrain": terrain_lib.to_json(terrain)}
+
+
+def parser():
+    from mjxplan import cli
+    d = SearchConfig()
+    p = cli.Parser(prog="python -m mjxplan.search",
+                   description="Search and verify a contact plan across stepping stones.")
+    p.add_argument("--env-seed", default="0", help="environment seed, range (0-99) or list")
+    p.add_argument("--terrain", help="plan on this terrain JSON file instead of a seed")
+    p.add_argument("--gait", default=d.gait, help="jump or trot (default %(default)s)")
+    p.add_argument("--size-ratio", type=float, default=0.5,
+                   help="stone side / 0.14 m for generated terrains (default %(default)s)")
+    p.add_argument("--method", default=d.method, help="kin or dyn (default %(default)s)")
+    p.add_argument("--adjust", action=__import__("argparse").BooleanOptionalAction,
+                   default=d.adjust, help="learned target adjustment (default on)")
+    p.add_argument("--alpha", type=float, default=d.alpha)
+    p.add_argument("--beta", type=float, default=d.beta)
+    p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
+                   default=d.max_iterations)
+    p.add_argument("--max-candidates", type=cli.integer("--max-candidates", True),
+                   default=d.max_candidates, help="plans per batched verification call")
+    p.add_argument("--out", default="search_out", help="directory for plans, pictures, CSV")
+    p.add_argument("--no-picture", action="store_true", help="skip the top-down PNG")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import csv
+    import json
+    import sys
+    from pathlib import Path
+
+    from mjxplan import collect as collect_lib
+    from mjxplan import gait as gait_lib
+    args = parser().parse_args(argv)
+    try:
+        gait_lib.get(args.gait)
+        if args.method not in METHODS:
+            raise ValueError(f"unknown method {args.method!r}; expected one of "
+                             f"{', '.join(METHODS)}")
+        if args.terrain:
+            terrains = [(None, terrain_lib.load(args.terrain))]
+        else:
+            ratio = terrain_lib.check_ratio(args.size_ratio)
+            terrains = [(s, None) for s in parse_seeds(args.env_seed)]
+        config = SearchConfig(gait=args.gait, method=args.method, adjust=args.adjust,
+                              alpha=args.alpha, beta=args.beta,
+                              max_iterations=args.max_iterations,
+                              max_candidates=args.max_candidates)
+        collect_lib._enable_compilation_cache()
+        num_stones = terrains[0][1].num_stones if args.terrain else 35
+        planner = Planner(config, num_stones=num_stones)
+    except (ValueError, networks.CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "results.csv"
+    done = set()
+    if csv_path.exists() and not args.terrain:
+        with csv_path.open() as f:
+            for row in csv.DictReader(f):
+                done.add((row["env_seed"], row["gait"], row["size_ratio"], row["method"],
+                          row["adjust"], row["alpha"], row["beta"]))
+    any_found = False
+    for seed, terrain in terrains:
+        if terrain is None:
+            terrain = terrain_lib.from_seed(seed, ratio)
+        key = (str(seed), args.gait, f"{args.size_ratio:g}", args.method, str(args.adjust),
+               f"{args.alpha:g}", f"{args.beta:g}")
+        if seed is not None and key in done:
+            print(f"env {seed}: already in {csv_path}, skipped")
+            continue
+        compile_s = planner.compile(terrain)
+        r = planner.search(terrain)
+        any_found |= r.success
+        name = "terrain" if seed is None else f"env{seed}"
+        meta = {"env_seed": seed, "gait": args.gait, "size_ratio": args.size_ratio,
+                "method": args.method, "adjust": args.adjust, "alpha": args.alpha,
+                "beta": args.beta}
+        (out / f"{name}_plan.json").write_text(json.dumps(plan_json(r, terrain, meta)) + "\n")
+        err = "-" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.2f} cm"
+        print(f"{name}: {'plan found and verified' if r.success else 'no plan found'}; "
+              f"{r.iterations} iterations, {r.verification_rollouts} verification rollouts "
+              f"in {r.verification_calls} calls, {r.wall_seconds:.2f} s"
+              + (f" (+ {compile_s:.1f} s compile)" if compile_s else "")
+              + f", contact error {err}")
+        if r.success:
+            print("  plan (stones FL FR RL RR): " + " -> ".join(
+                "(" + " ".join(str(int(x)) for x in row) + ")" for row in r.plan))
+        if not args.no_picture:
+            try:
+                from mjxplan import viz
+                tr = r.verification.transitions if r.verification is not None else None
+                viz.terrain_png(out / f"{name}.png", terrain, r.footholds,
+                                None if tr is None else np.asarray(tr.achieved)[:len(r.plan)],
+                                r.success, title=f"{name} {args.gait} {args.method}")
+            except ImportError:
+                pass
+        if seed is not None:
+            new = not csv_path.exists()
+            with csv_path.open("a", newline="") as f:
+                w = csv.writer(f)
+                if new:
+                    w.writerow(CSV_FIELDS)
+                w.writerow([seed, args.gait, f"{args.size_ratio:g}", args.method, args.adjust,
+                            f"{args.alpha:g}", f"{args.beta:g}", int(r.success), r.iterations,
+                            r.verification_rollouts, r.verification_calls,
+                            f"{r.wall_seconds:.3f}",
+                            "" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.3f}",
+                            "" if r.plan is None else json.dumps(np.asarray(r.plan).tolist())])
+    return 0 if any_found or not terrains else 1
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())
