@@ -235,6 +235,14 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
     Returns:
       ``Transitions`` with arrays ``[T, ...]``; every value is finite.
     """
+    # Full float32 matrix products: on GPUs XLA's default (TF32 on NVIDIA Ampere and later)
+    # degrades the MPC's Riccati solves and the contact dynamics enough to fail most trot
+    # transitions (measured on an H100: 2 % success vs 71 % on the CPU, same plans).
+    with jax.default_matmul_precision("highest"):
+        return _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model)
+
+
+def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model) -> Transitions:
     cc = config.controller
     n_tr = plan.shape[0]
     plan = jnp.asarray(plan, jnp.float32)

@@ -400,6 +400,11 @@ def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams
                terrain: Terrain, plan: jax.Array,
                residual_fn: rollout_lib.ResidualFn | None = None) -> Verification:
     """Verifies one plan [T, 4, 3] (footholds, world contact points) on one terrain."""
+    with jax.default_matmul_precision("highest"):      # see rollout.rollout
+        return _verify_one(robot, config, params, terrain, plan, residual_fn)
+
+
+def _verify_one(robot, config, params, terrain, plan, residual_fn) -> Verification:
     m = world_model(robot, terrain)
     qpos, q_hold = start_qpos(robot, terrain)
     d = rollout_lib.init_data(robot, qpos, model=m)
