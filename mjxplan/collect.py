@@ -178,9 +178,10 @@ class Collector:
 
 
 @functools.lru_cache(maxsize=4)
-def _collector(config: CollectConfig) -> Collector:
+def _collector(config: CollectConfig, num_devices: int | None = None) -> Collector:
     """Collectors are cached per config: a resumed run in the same process does not recompile."""
-    return Collector(config)
+    devices = jax.local_devices()
+    return Collector(config, devices[:num_devices] if num_devices else devices)
 
 
 def _existing_shard_ok(path: Path, rows: int) -> bool:
@@ -191,11 +192,12 @@ def _existing_shard_ok(path: Path, rows: int) -> bool:
 
 
 def collect(config: CollectConfig, out: str | Path, progress: bool = True,
-            max_rounds: int | None = None) -> dict[str, Any]:
+            max_rounds: int | None = None, num_devices: int | None = None) -> dict[str, Any]:
     """Collects (or resumes) a dataset into ``out``; returns the summary.
 
     Args:
       max_rounds: stop after this many new shards (tests use it to simulate an interruption).
+      num_devices: shard over the first this many local devices (default: all).
 
     Raises:
       dataset.DatasetError: ``out`` holds a dataset made with other arguments.
@@ -215,7 +217,7 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True,
     if max_rounds is not None:
         todo = todo[:max_rounds]
     t_start = time.perf_counter()
-    collector = _collector(config) if todo else None
+    collector = _collector(config, num_devices) if todo else None
     compile_seconds = collector.compile() if collector else 0.0
     bar = _progress(config, len(todo), progress)
     run_seconds = 0.0
@@ -235,7 +237,8 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True,
                    run_seconds=run_seconds,
                    transitions_per_second=(len(todo) * config.per_round / run_seconds
                                            if run_seconds > 0 else float("nan")),
-                   devices=f"{len(jax.local_devices())} x {jax.local_devices()[0].device_kind}")
+                   devices=f"{len(collector.devices) if collector else 0} x "
+                           f"{jax.local_devices()[0].device_kind}")
     summary["complete"] = summary.get("shards_done") == config.rounds
     return summary
 

@@ -146,7 +146,12 @@ def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
 
 def adjustment_fn(model: TrainedModel):
     """A ``rollout`` target-adjustment hook: commands ``target - residual`` so that the feet
-    land on the plan's targets (``rollout.ResidualFn``)."""
+    land on the plan's targets (``rollout.ResidualFn``).
+
+    Only the horizontal part is adjusted: the height a foot lands at is set by the ground or
+    stone under it, so a vertical residual (large on flat ground when targets are given
+    heights, as in the benchmark plans) must not be fed back.
+    """
 
     def fn(rs: robot_lib.RobotState, feet: jax.Array, targets: jax.Array) -> jax.Array:
         yaw = dataset.heading_yaw(rs.quat)
@@ -154,7 +159,7 @@ def adjustment_fn(model: TrainedModel):
         _, residual = predict_transition(model, state, dataset.to_frame(feet, rs.pos, yaw),
                                          dataset.to_frame(targets, rs.pos, yaw))
         world = dataset.from_frame(residual, jnp.zeros(3), yaw)               # axes only
-        return -world
+        return -world * jnp.asarray([1.0, 1.0, 0.0])
 
     return fn
 

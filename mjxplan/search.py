@@ -338,8 +338,8 @@ class Planner:
     def search(self, terrain: terrain_lib.Terrain) -> SearchResult:
         """Searches a plan on ``terrain``; the wall time excludes compilation (``compile``)."""
         cfg = self.config
-        self.compile(terrain)
         t0 = time.perf_counter()
+        compile_in_search = 0.0
         centers = np.asarray(terrain.centers)
         present = np.asarray(terrain.present)
         goal = tuple(int(i) for i in np.asarray(terrain.goal))
@@ -409,7 +409,8 @@ class Planner:
         found = None
 
         def verify_pending():
-            nonlocal found
+            nonlocal found, compile_in_search
+            compile_in_search += self.compile(terrain)
             plans = [p for _, p, _ in pending]
             stones = np.stack([_pad(np.asarray(p[1:]), cfg.max_transitions) for p in plans])
             # Always max_candidates plans per call (repeats fill the batch): one compiled shape.
@@ -494,7 +495,7 @@ class Planner:
                 verify_pending()
         if pending and found is None:
             verify_pending()
-        wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0 - compile_in_search
         if found is not None:
             plan, feet, err, v = found
             return SearchResult(True, plan, feet, iteration, stats["rollouts"], stats["calls"],
@@ -620,8 +621,9 @@ def main(argv: list[str] | None = None) -> int:
         if seed is not None and key in done:
             print(f"env {seed}: already in {csv_path}, skipped")
             continue
-        compile_s = planner.compile(terrain)
+        before = planner.compile_seconds
         r = planner.search(terrain)
+        compile_s = planner.compile_seconds if planner.compile_seconds != before else 0.0
         any_found |= r.success
         name = "terrain" if seed is None else f"env{seed}"
         meta = {"env_seed": seed, "gait": args.gait, "size_ratio": args.size_ratio,

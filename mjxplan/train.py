@@ -86,11 +86,19 @@ def _split(arrays: dict[str, np.ndarray], n_val: int):
 
 
 def _predictor_xy(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Inputs (targets replaced by achieved contacts) and outputs (next state, residual) of the
-    successful transitions."""
+    """Inputs and outputs (next state, residual) of the successful transitions.
+
+    The input's target slot holds the achieved contacts' x, y with the *target's* height: on
+    flat ground every achieved contact is at ground level while the targets carry heights, so
+    feeding the achieved height would teach the network a slot that never varies, and at run
+    time (desired contacts with their heights in that slot) its output was garbage (measured:
+    1.7 cm predicted vs 0.26 cm true residual on the controller benchmark's plans).
+    """
     ok = a["label"]
     x = a["features"][ok].copy()
-    x[:, 34:46] = a["achieved"][ok]
+    ach = a["achieved"][ok].reshape(-1, 4, 3).copy()
+    ach[..., 2] = x[:, 34:46].reshape(-1, 4, 3)[..., 2]
+    x[:, 34:46] = ach.reshape(-1, 12)
     residual = a["achieved"][ok] - a["features"][ok][:, 34:46]
     return x, np.concatenate([a["next_state"][ok], residual], axis=1)
 

@@ -165,3 +165,28 @@ def test_roc_auc():
     assert train.roc_auc(y, np.array([0.1, 0.2, 0.8, 0.9, 0.7, 0.3])) == 1.0
     assert train.roc_auc(y, np.array([0.9, 0.8, 0.1, 0.2, 0.3, 0.7])) == 0.0
     assert train.roc_auc(y, np.zeros(6)) == 0.5
+
+
+_SHARDED = """
+import sys, numpy as np, jax
+from mjxplan import collect, dataset
+cfg = collect.CollectConfig(gait="jump", transitions=8, num_envs=2, plan_length=2, seed=5)
+assert len(jax.local_devices()) == 2, jax.local_devices()
+s2 = collect.collect(cfg, sys.argv[1] + "/two", progress=False)
+s1 = collect.collect(cfg, sys.argv[1] + "/one", progress=False, num_devices=1)
+assert s2["devices"].startswith("2 x") and s1["devices"].startswith("1 x"), (s1, s2)
+a, b = dataset.load(sys.argv[1] + "/two")[0], dataset.load(sys.argv[1] + "/one")[0]
+for k in dataset.FIELDS:
+    np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+print("identical")
+"""
+
+
+def test_sharded_collection_equals_one_device(tmp_path):
+    """Two forced host devices: the batch is sharded across both; the dataset is identical to
+    the one-device run of the same seed."""
+    import os
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    r = subprocess.run([sys.executable, "-c", _SHARDED, str(tmp_path)], capture_output=True,
+                       text=True, env=env)
+    assert r.returncode == 0 and "identical" in r.stdout, r.stderr[-2000:]
