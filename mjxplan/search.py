@@ -56,7 +56,10 @@ class SearchConfig:
       ucb_c: UCB exploration constant.
       n_sim: greedy simulation steps.
       t_feasible: pruning threshold on sigmoid(logit / 5).
-      reach_factor: a foot may move to stones within this x the straight-leg reach.
+      reach_factor: a foot may move to stones within this x the straight-leg reach (0.43 m).
+        The paper's 0.55 (0.23 m) left the goal kinematically unreachable on seeds 0 and 6 at
+        ratio 0.50 (measured by breadth-first search): the centre jitter makes one-column
+        moves up to 0.26 m long. 0.65 (0.28 m) reaches it on seeds 0-7.
       stance_tolerance: largest horizontal distance (m) of a foot from its nominal place
         relative to the stance centroid.
       min_width, min_length: smallest left-right and front-rear foot separations (m).
@@ -76,7 +79,7 @@ class SearchConfig:
     ucb_c: float = 0.01
     n_sim: int = 2
     t_feasible: float = 0.65
-    reach_factor: float = 0.55
+    reach_factor: float = 0.65
     stance_tolerance: float = 0.12
     min_width: float = 0.08
     min_length: float = 0.20
@@ -643,9 +646,12 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 from mjxplan import viz
                 tr = r.verification.transitions if r.verification is not None else None
-                viz.terrain_png(out / f"{name}.png", terrain, r.footholds,
-                                None if tr is None else np.asarray(tr.achieved)[:len(r.plan)],
-                                r.success, title=f"{name} {args.gait} {args.method}")
+                start = np.asarray(terrain.centers)[np.asarray(terrain.start)][None]
+                path = None if r.footholds is None else np.concatenate([start, r.footholds])
+                got = None if tr is None else np.concatenate(
+                    [start, np.asarray(tr.achieved)[:len(r.plan)]])
+                viz.terrain_png(out / f"{name}.png", terrain, path, got, r.success,
+                                title=f"{name} {args.gait} {args.method}")
             except ImportError:
                 pass
         if seed is not None:
