@@ -264,12 +264,14 @@ def summarize(out: str | Path) -> dict[str, Any]:
         if p.exists():
             a = dataset.read_shard(p)
             labels.append(a["label"])
-            errs.append(a["contact_error"][a["label"]])
+            errs.append(a["contact_error"])
             resets.append(a["reset"])
     if not labels:
         return {"transitions": 0}
-    y = np.concatenate(labels)
-    e = np.concatenate(errs).ravel() * 100
+    n = int(manifest["transitions"])                 # the last round's extra rows are dropped
+    y = np.concatenate(labels)[:n]
+    e = np.concatenate(errs)[:n][y].ravel() * 100
+    resets = [np.concatenate(resets)[:n]]
     return {"transitions": int(len(y)), "shards_done": len(labels),
             "positive_fraction": float(y.mean()),
             "reset_fraction": float(np.concatenate(resets).mean()),
