@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 
 class Parser(argparse.ArgumentParser):
@@ -25,3 +27,16 @@ def integer(name: str, positive: bool = False):
             raise argparse.ArgumentTypeError(f"{name} must be positive, got {v}")
         return v
     return parse
+
+
+def enable_compilation_cache() -> None:
+    """JAX's persistent compilation cache in the user's cache directory (CLIs only: library
+    code never changes JAX's configuration)."""
+    import jax
+    path = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mjxplan" / "jax"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    except OSError:
+        pass

@@ -28,14 +28,12 @@ import dataclasses
 import functools
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from mjxplan import cli
@@ -320,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     config = CollectConfig(gait=args.gait, transitions=args.transitions,
                            num_envs=args.num_envs, plan_length=args.plan_length,
                            seed=args.seed, plans=plans)
-    _enable_compilation_cache()
+    cli.enable_compilation_cache()
     try:
         s = collect(config, args.out, progress=not args.no_progress)
     except (dataset.DatasetError, ValueError) as e:
@@ -347,17 +345,6 @@ def main(argv: list[str] | None = None) -> int:
     for a, b in rows:
         print(f"  {a:<{width}}  {b}")
     return 0
-
-
-def _enable_compilation_cache() -> None:
-    """JAX's persistent compilation cache in the user's cache directory (CLIs only)."""
-    path = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mjxplan" / "jax"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", str(path))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    except OSError:
-        pass
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ Shape legend: ``S`` stones, ``M`` successors, ``T`` transitions, ``4`` feet.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import time
@@ -34,7 +35,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxplan import cli
+from mjxplan import controller as ctrl
 from mjxplan import dataset
+from mjxplan import gait as gait_lib
 from mjxplan import networks
 from mjxplan import robot as robot_lib
 from mjxplan import terrain as terrain_lib
@@ -225,7 +229,6 @@ def score_successors(classifier: networks.TrainedModel, predictor: networks.Trai
 class _Node:
     stones: tuple
     parent: int
-    depth: int
     h: float = 0.0
     visits: int = 0
     value: float = 0.0
@@ -292,7 +295,6 @@ class Planner:
         if classifier is not None:
             kin, radius = self.robot.kin, self.robot.foot_radius
             self._score = jax.jit(lambda c, p, *a: score_successors(c, p, kin, radius, *a))
-        self._start_state = None
 
     def compile(self, terrain: terrain_lib.Terrain) -> float:
         """Compiles the batched verification for this planner's shapes (``max_candidates``
@@ -301,8 +303,7 @@ class Planner:
             return 0.0
         t0 = time.perf_counter()
         cfg = self.config
-        fn = terrain_lib._verify_fn(self.robot, self.verify_config, self._residual, False)
-        from mjxplan import controller as ctrl
+        fn = terrain_lib.verify_function(self.robot, self.verify_config, self._residual)
         params = ctrl.default_params(self.robot)
         plans = jnp.zeros((cfg.max_candidates, cfg.max_transitions, 4, 3), jnp.float32)
         compiled = fn.lower(params, terrain, plans).compile()
@@ -356,7 +357,7 @@ class Planner:
             return h_goal(centers, succ, goal_idx, d_max)
 
         state, pos, yaw = self.start_state(terrain)
-        nodes = [_Node(stones=start, parent=-1, depth=0, state=state, pos=pos, yaw=yaw)]
+        nodes = [_Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)]
 
         def evaluate(node):
             """Successors of a node: stones [M, 4], h [M], and predicted states (dyn)."""
@@ -381,7 +382,7 @@ class Planner:
             node.children = []
             for k in range(len(succ)):
                 child = _Node(stones=tuple(int(x) for x in succ[k]), parent=i,
-                              depth=node.depth + 1, h=float(h[k]))
+                              h=float(h[k]))
                 if scored is not None:
                     child.state = scored["next_state"][k]
                     child.pos = scored["next_pos"][k]
@@ -475,7 +476,7 @@ class Planner:
                         break
                     k = int(np.argmax(h))
                     best = _Node(stones=tuple(int(x) for x in succ[k]), parent=-1,
-                                 depth=sim.depth + 1, h=float(h[k]))
+                                 h=float(h[k]))
                     if scored is not None:
                         best.state, best.pos = scored["next_state"][k], scored["next_pos"][k]
                         best.yaw = float(scored["next_yaw"][k])
@@ -554,7 +555,6 @@ def plan_json(result: SearchResult, terrain: terrain_lib.Terrain, meta: dict) ->
 
 
 def parser():
-    from mjxplan import cli
     d = SearchConfig()
     p = cli.Parser(prog="python -m mjxplan.search",
                    description="Search and verify a contact plan across stepping stones.")
@@ -564,7 +564,7 @@ def parser():
     p.add_argument("--size-ratio", type=float, default=0.5,
                    help="stone side / 0.14 m for generated terrains (default %(default)s)")
     p.add_argument("--method", default=d.method, help="kin or dyn (default %(default)s)")
-    p.add_argument("--adjust", action=__import__("argparse").BooleanOptionalAction,
+    p.add_argument("--adjust", action=argparse.BooleanOptionalAction,
                    default=d.adjust, help="learned target adjustment (default on)")
     p.add_argument("--alpha", type=float, default=d.alpha)
     p.add_argument("--beta", type=float, default=d.beta)
@@ -583,8 +583,6 @@ def main(argv: list[str] | None = None) -> int:
     import sys
     from pathlib import Path
 
-    from mjxplan import collect as collect_lib
-    from mjxplan import gait as gait_lib
     args = parser().parse_args(argv)
     try:
         gait_lib.get(args.gait)
@@ -600,7 +598,7 @@ def main(argv: list[str] | None = None) -> int:
                               alpha=args.alpha, beta=args.beta,
                               max_iterations=args.max_iterations,
                               max_candidates=args.max_candidates)
-        collect_lib._enable_compilation_cache()
+        cli.enable_compilation_cache()
         num_stones = terrains[0][1].num_stones if args.terrain else 35
         planner = Planner(config, num_stones=num_stones)
     except (ValueError, networks.CheckpointError) as e:

@@ -434,14 +434,16 @@ def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfi
     """
     params = ctrl.default_params(robot) if params is None else params
     batched_terrain = terrain.centers.ndim == 3
-    fn = _verify_fn(robot, config, residual_fn, batched_terrain)
+    fn = verify_function(robot, config, residual_fn, batched_terrain)
     return fn(params, terrain, jnp.asarray(plans, jnp.float32))
 
 
 _VERIFY_CACHE: dict = {}
 
 
-def _verify_fn(robot, config, residual_fn, batched_terrain):
+def verify_function(robot: Robot, config: VerifyConfig, residual_fn=None,
+                    batched_terrain: bool = False):
+    """The jitted, vmapped ``verify_one`` (params, terrain(s), plans [B, T, 4, 3]), cached."""
     # Configs hold arrays (not hashable): key on identity and keep the objects alive.
     key = (id(robot), id(config), id(residual_fn), batched_terrain)
     if key not in _VERIFY_CACHE:

@@ -272,7 +272,7 @@ def parser() -> argparse.ArgumentParser:
                    help="which networks to train (default %(default)s)")
     for f in dataclasses.fields(TrainConfig):
         p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default,
-                       help=f"(default %(default)s)")
+                       help="(default %(default)s)")
     p.add_argument("--plots", action="store_true", help="loss and ROC PNGs (viz extra)")
     return p
 
