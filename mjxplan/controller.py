@@ -165,6 +165,8 @@ class ControllerState:
       liftoff_basevel: [4, 3] base velocity at that instant.
       forces: [N, 4, 3] the latest MPC solution (its knot 0 is applied).
       info: diagnostics of the latest solve.
+      num_transitions: [] int, the transitions of the plan that are executed (<= T); the
+        settle phase starts after them and later footholds are ignored.
     """
 
     step: jax.Array
@@ -174,6 +176,7 @@ class ControllerState:
     liftoff_basevel: jax.Array
     forces: jax.Array
     info: mpc.SolveInfo
+    num_transitions: jax.Array
 
 
 def contact_points(params: ControllerParams, rs: RobotState) -> jax.Array:
@@ -182,8 +185,9 @@ def contact_points(params: ControllerParams, rs: RobotState) -> jax.Array:
 
 
 def init(config: ControllerConfig, params: ControllerParams, rs: RobotState,
-         plan: jax.Array) -> ControllerState:
-    """A controller state at the start of ``plan`` [T, 4, 3] with the robot in state ``rs``."""
+         plan: jax.Array, num_transitions: int | jax.Array | None = None) -> ControllerState:
+    """A controller state at the start of ``plan`` [T, 4, 3] with the robot in state ``rs``;
+    only its first ``num_transitions`` (default T, may be traced) are executed."""
     feet = contact_points(params, rs)
     footholds = jnp.concatenate([feet[None], jnp.asarray(plan, feet.dtype)], axis=0)
     n = config.mpc.horizon
@@ -194,7 +198,9 @@ def init(config: ControllerConfig, params: ControllerParams, rs: RobotState,
                            liftoff_base=jnp.broadcast_to(rs.pos, (4, 3)),
                            liftoff_basevel=jnp.broadcast_to(rs.linvel, (4, 3)),
                            forces=mpc.gravity_sharing_forces(contact, params.mpc.mass),
-                           info=zero_info)
+                           info=zero_info, num_transitions=jnp.asarray(
+                               plan.shape[0] if num_transitions is None else num_transitions,
+                               jnp.int32))
 
 
 def _pose_of(footholds: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -217,16 +223,18 @@ def _wrap(a: jax.Array) -> jax.Array:
 
 
 def reference(config: ControllerConfig, params: ControllerParams, footholds: jax.Array,
-              t: jax.Array, yaw_now: jax.Array) -> jax.Array:
+              t: jax.Array, yaw_now: jax.Array,
+              num_transitions: int | jax.Array | None = None) -> jax.Array:
     """Reference states [K, 12] at times ``t`` [K] (s since the plan started).
 
     Args:
       footholds: [T + 1, 4, 3].
       t: [K] times.
       yaw_now: measured yaw; the reference yaw is unwrapped next to it.
+      num_transitions: executed transitions (default T).
     """
     g = config.gait
-    n_tr = footholds.shape[0] - 1
+    n_tr = footholds.shape[0] - 1 if num_transitions is None else num_transitions
     centroid, angles = _pose_of(footholds)                               # [T + 1, 3] each
     anchors = centroid.at[:, 2].add(params.com_height)
     # Constant-velocity interpolation between anchors at n * period + support_anchor.
@@ -241,7 +249,7 @@ def reference(config: ControllerConfig, params: ControllerParams, footholds: jax
     ang = angles[n0] + s * d_ang
     ang_rate = jnp.where(moving, d_ang / g.period, 0.0)
     if g.has_flight:
-        z, vz = _jump_height(config, anchors[:, 2], t)
+        z, vz = _jump_height(config, anchors[:, 2], t, n_tr)
         pos = pos.at[:, 2].set(z)
         vel = vel.at[:, 2].set(vz)
     ang = ang.at[:, 2].set(yaw_now + _wrap(ang[:, 2] - yaw_now))
@@ -249,17 +257,16 @@ def reference(config: ControllerConfig, params: ControllerParams, footholds: jax
     return jnp.concatenate([ang, pos, omega, vel], axis=-1)
 
 
-def _jump_height(config: ControllerConfig, stance_z: jax.Array,
-                 t: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _jump_height(config: ControllerConfig, stance_z: jax.Array, t: jax.Array,
+                 n_tr: int | jax.Array) -> tuple[jax.Array, jax.Array]:
     """COM height and vertical velocity [K] of the jump reference.
 
     Cycle ``c`` starts on the ground at ``stance_z[c]`` (+ lift, landing velocity) and pushes
     off at ``liftoff`` with the velocity of the ballistic arc that lands on
     ``stance_z[c + 1] + lift`` one period later. Before cycle 0 the robot is at rest; in the
-    settle phase it comes to rest at ``stance_z[T]``.
+    settle phase (after ``n_tr`` transitions) it comes to rest at ``stance_z[n_tr]``.
     """
     g = config.gait
-    n_tr = stance_z.shape[0] - 1
     t_st = float(g.liftoff[0]) * g.period                                # stance duration
     t_fl = g.period - t_st                                               # flight duration
     lift = config.jump_lift
@@ -297,7 +304,7 @@ def _jump_height(config: ControllerConfig, stance_z: jax.Array,
     return jnp.where(before, stance_z[0], z), jnp.where(before, 0.0, vz)
 
 
-def _touchdown_weight(config: ControllerConfig, t: jax.Array, n_tr: int) -> jax.Array:
+def _touchdown_weight(config: ControllerConfig, t: jax.Array, n_tr: int | jax.Array) -> jax.Array:
     """[K] state-cost multipliers: ``touchdown_weight`` on the first knot at or after a
     scheduled touch-down (knot times ``t`` [K])."""
     g = config.gait
@@ -317,7 +324,7 @@ def mpc_problem(config: ControllerConfig, params: ControllerParams, cs: Controll
                 rs: RobotState) -> mpc.MPCProblem:
     """The MPC data at the controller's current time."""
     g = config.gait
-    n_tr = cs.footholds.shape[0] - 1
+    n_tr = cs.num_transitions
     n, dt = config.mpc.horizon, config.mpc.dt
     t_now = cs.step * config.physics_dt
     t_knots = t_now + dt * jnp.arange(n + 1)
@@ -332,7 +339,7 @@ def mpc_problem(config: ControllerConfig, params: ControllerParams, cs: Controll
     measured = contact_points(params, rs)
     same = now.in_stance[None, :] & (later.foothold == now.foothold[None, :])
     feet = jnp.where(same[..., None], measured[None], planned)
-    x_ref = reference(config, params, cs.footholds, t_knots, euler[2])
+    x_ref = reference(config, params, cs.footholds, t_knots, euler[2], n_tr)
     weight = _touchdown_weight(config, t_knots[1:], n_tr)
     return mpc.MPCProblem(x0=x0, contact=contact, feet=feet, x_ref=x_ref, knot_weight=weight)
 
@@ -350,7 +357,7 @@ def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerSt
             rs: RobotState) -> tuple[ControllerState, jax.Array]:
     """Leg torques [4, 3] for this physics step; advances the controller clock by one step."""
     g = config.gait
-    n_tr = cs.footholds.shape[0] - 1
+    n_tr = cs.num_transitions
     t = cs.step * config.physics_dt
     phase = gait_lib.foot_phase(g, t, n_tr)
     feet = wbc.feet_kinematics(params.kin, rs, params.foot_radius)

@@ -170,6 +170,7 @@ class Transitions:
       reset: [T] bool the transition started from the initial state after a reset
         (``reset_on_failure``); its ``targets`` are the shifted ones.
       peak_torque_ratio: [T, 4, 3] largest |torque| / limit during the cycle.
+      active: [T] bool the transition was executed (``rollout``'s ``num_transitions``).
     """
 
     state_before: wbc.RobotState
@@ -186,6 +187,7 @@ class Transitions:
     success: jax.Array
     peak_torque_ratio: jax.Array
     reset: jax.Array
+    active: jax.Array
 
 
 @struct.dataclass
@@ -219,7 +221,8 @@ def _finite(d: mjx.Data) -> jax.Array:
 def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
             plan: jax.Array, qpos: jax.Array | None = None, qvel: jax.Array | None = None,
             residual_fn: ResidualFn | None = None,
-            model: mjx.Model | None = None) -> Transitions:
+            model: mjx.Model | None = None,
+            num_transitions: int | jax.Array | None = None) -> Transitions:
     """Simulates ``plan`` [T, 4, 3] (world contact points) from ``qpos``/``qvel`` in MJX.
 
     Args:
@@ -231,25 +234,32 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
       residual_fn: target-adjustment hook, called before each cycle (default: none).
       model: the MJX model to simulate in (default ``robot.mjx_model``, flat ground; a
         stepping-stone world from ``terrain.world_model``).
+      num_transitions: execute only the first n <= T transitions (may be traced), then the
+        settle phase; the cycles after it are skipped, not simulated, which saves their cost
+        when n is the same for the whole batch (an argument ``vmap`` does not map). Default T.
 
     Returns:
-      ``Transitions`` with arrays ``[T, ...]``; every value is finite.
+      ``Transitions`` with arrays ``[T, ...]``; every value is finite; ``active`` marks the
+      executed transitions (the others keep their initial records and fail).
     """
     # Full float32 matrix products: on GPUs XLA's default (TF32 on NVIDIA Ampere and later)
     # degrades the MPC's Riccati solves and the contact dynamics enough to fail most trot
     # transitions (measured on an H100: 2 % success vs 71 % on the CPU, same plans).
     with jax.default_matmul_precision("highest"):
-        return _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model)
+        return _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
+                        num_transitions)
 
 
-def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model) -> Transitions:
+def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
+             num_transitions) -> Transitions:
     cc = config.controller
     n_tr = plan.shape[0]
+    n_act = jnp.asarray(n_tr if num_transitions is None else num_transitions, jnp.int32)
     plan = jnp.asarray(plan, jnp.float32)
     bad_plan = ~jnp.all(jnp.isfinite(plan), axis=(-1, -2))              # [T]
     targets = _sanitize(plan)
     d0 = init_data(robot, settle_qpos(robot) if qpos is None else qpos, qvel, model)
-    cs0 = ctrl.init(cc, params, robot_state(robot, d0), targets)
+    cs0 = ctrl.init(cc, params, robot_state(robot, d0), targets, n_act)
     feet0 = cs0.footholds[0]
     body_geoms = robot.ids.body_collision_geoms
     limit = jnp.asarray(robot.torque_limit)
@@ -259,7 +269,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model) -> Tra
 
     def physics_step(carry: _Carry, _):
         rs = robot_state(robot, carry.d)
-        phase = gait_lib.foot_phase(cc.gait, carry.cs.step * cc.physics_dt, n_tr)
+        phase = gait_lib.foot_phase(cc.gait, carry.cs.step * cc.physics_dt, n_act)
         cs, tau = ctrl.torques(cc, params, carry.cs, rs)
         tau = jnp.nan_to_num(tau)
         d_next = step_with_torques(robot, carry.d, tau, model)
@@ -303,7 +313,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model) -> Tra
         cs = cs0.replace(step=carry.cs.step, footholds=fh)
         return carry.replace(d=d0, cs=cs, targets=tg, failed=jnp.zeros((), bool))
 
-    def cycle(carry: _Carry, c):
+    def run_cycle(carry: _Carry, c):
         was_reset = jnp.zeros((), bool)
         if config.reset_on_failure:
             was_reset = carry.last_bad & (c < n_tr)
@@ -324,6 +334,18 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model) -> Tra
         carry = carry.replace(last_bad=summary.collision | summary.fallen | summary.nonfinite)
         return carry, (rs, feet, summary, was_reset)
 
+    def skip_cycle(carry: _Carry, c):
+        rs = robot_state(robot, carry.d)
+        none = jnp.zeros((), bool)
+        return carry, (rs, ctrl.contact_points(params, rs),
+                       _StepFlags(collision=none, fallen=none, nonfinite=none,
+                                  torque_ratio=jnp.zeros((4, 3))), none)
+
+    def cycle(carry: _Carry, c):
+        if num_transitions is None:
+            return run_cycle(carry, c)
+        return jax.lax.cond(c < n_act + config.settle_cycles, run_cycle, skip_cycle, carry, c)
+
     t_total = n_tr + config.settle_cycles
     carry0 = _Carry(d=d0, cs=cs0, achieved=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     lifted=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
@@ -336,7 +358,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model) -> Tra
     achieved = carry.achieved[1:]
     out = transition_outcome(config, targets, achieved, carry.lifted[1:], flags.collision,
                              flags.fallen, flags.nonfinite, bad_plan,
-                             persist=not config.reset_on_failure)
+                             persist=not config.reset_on_failure, num_active=n_act)
     err_h, slip, collision, fallen, nonfinite, success = out
     clean = _sanitize
     return Transitions(
@@ -354,12 +376,14 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model) -> Tra
         success=success,
         peak_torque_ratio=clean(flags.torque_ratio[:n_tr]),
         reset=was_reset[:n_tr],
+        active=jnp.arange(n_tr) < n_act,
     )
 
 
 def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.Array,
                        lifted: jax.Array, cycle_collision: jax.Array, cycle_fallen: jax.Array,
-                       cycle_nonfinite: jax.Array, bad_plan: jax.Array, persist: bool = True):
+                       cycle_nonfinite: jax.Array, bad_plan: jax.Array, persist: bool = True,
+                       num_active: int | jax.Array | None = None):
     """Per-transition errors and success flags from a rollout's records.
 
     Args:
@@ -368,6 +392,8 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
       cycle_collision, cycle_fallen, cycle_nonfinite: [T + settle] flags per simulated cycle.
       bad_plan: [T] True where the plan's targets were not finite.
       persist: a fall or NaN fails every later transition too (False with resets).
+      num_active: transitions executed (default T); the settle phase follows them and the
+        later transitions fail.
 
     Returns:
       contact error [T, 4], slip [T, 4], collision [T], fallen [T], nonfinite [T], success [T].
@@ -383,11 +409,15 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
     nonfinite = jnp.asarray(cycle_nonfinite[:n_tr])
     if persist:
         fallen, nonfinite = jnp.cumsum(fallen) > 0, jnp.cumsum(nonfinite) > 0
-    settle_fail = jnp.any(jnp.asarray(cycle_collision[n_tr:]) | jnp.asarray(cycle_fallen[n_tr:])
-                          | jnp.asarray(cycle_nonfinite[n_tr:]))
+    n_act = n_tr if num_active is None else num_active
+    cyc = jnp.arange(len(cycle_collision))
+    settle = (cyc >= n_act) & (cyc < n_act + config.settle_cycles)
+    settle_fail = jnp.any(settle & (jnp.asarray(cycle_collision) | jnp.asarray(cycle_fallen)
+                                    | jnp.asarray(cycle_nonfinite)))
+    active = jnp.arange(n_tr) < n_act
     success = (~collision & ~fallen & ~nonfinite & jnp.all(err_3d <= config.e_max, axis=-1)
-               & ~bad_plan)
-    success = success.at[-1].set(success[-1] & ~settle_fail)
+               & ~bad_plan & active)
+    success = success & ~(settle_fail & (jnp.arange(n_tr) == n_act - 1))
     return err_h, slip, collision, fallen, nonfinite, success
 
 
@@ -488,6 +518,7 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
         success=success,
         peak_torque_ratio=jnp.asarray(peak[:n_tr]),
         reset=jnp.zeros(n_tr, bool),
+        active=jnp.ones(n_tr, bool),
     )
 
 

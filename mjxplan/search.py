@@ -68,8 +68,8 @@ class SearchConfig:
         relative to the stance centroid.
       min_width, min_length: smallest left-right and front-rear foot separations (m).
       max_centroid_step: largest stance-centroid displacement per transition (m).
-      max_transitions: plans are padded (standing on the goal) to this many transitions for
-        verification; longer paths are not verified.
+      max_transitions: the longest plan verified; shorter ones are padded (standing on the
+        goal) up to the longest plan of their verification call.
       iterations_per_round: iterations between batched verification calls.
       max_candidates: verify at once when this many candidates are pending.
     """
@@ -290,6 +290,9 @@ class Planner:
         residual = networks.adjustment_fn(predictor) if config.adjust else None
         self._residual = residual
         self._verify = None
+        self._verify_many = None
+        self._many_envs = 0
+        self._score_ready = False
         self.compile_seconds = 0.0
         self._score = None
         if classifier is not None:
@@ -306,15 +309,24 @@ class Planner:
         fn = terrain_lib.verify_function(self.robot, self.verify_config, self._residual)
         params = ctrl.default_params(self.robot)
         plans = jnp.zeros((cfg.max_candidates, cfg.max_transitions, 4, 3), jnp.float32)
-        compiled = fn.lower(params, terrain, plans).compile()
-        self._verify = lambda t, p: compiled(params, t, jnp.asarray(p, jnp.float32))
-        if self._score is not None:                      # the usual successor-batch sizes
-            st, pos = jnp.zeros(22), jnp.zeros(3)
-            for m in (16, 32, 64, 128, 256, 512, 1024):
-                self._score(self.classifier, self.predictor, st, pos, jnp.zeros(()),
-                            jnp.zeros((4, 3)), jnp.zeros((m, 4, 3)))
-        self.compile_seconds = time.perf_counter() - t0
-        return self.compile_seconds
+        n = jnp.zeros((), jnp.int32)
+        compiled = fn.lower(params, terrain, plans, n).compile()
+        self._verify = lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
+                                                jnp.asarray(n, jnp.int32))
+        self._compile_scoring()
+        dt = time.perf_counter() - t0
+        self.compile_seconds += dt
+        return dt
+
+    def _compile_scoring(self) -> None:
+        """Compiles the learned scoring for the usual successor-batch sizes (once)."""
+        if self._score is None or self._score_ready:
+            return
+        st, pos = jnp.zeros(22), jnp.zeros(3)
+        for m in (16, 32, 64, 128, 256, 512, 1024):
+            self._score(self.classifier, self.predictor, st, pos, jnp.zeros(()),
+                        jnp.zeros((4, 3)), jnp.zeros((m, 4, 3)))
+        self._score_ready = True
 
     # -- learned scoring --------------------------------------------------------------------
     def _bucket(self, m: int) -> int:
@@ -341,9 +353,93 @@ class Planner:
     # -- the search -------------------------------------------------------------------------
     def search(self, terrain: terrain_lib.Terrain) -> SearchResult:
         """Searches a plan on ``terrain``; the wall time excludes compilation (``compile``)."""
-        cfg = self.config
         t0 = time.perf_counter()
-        compile_in_search = 0.0
+        compile_s = self.compile(terrain)
+        steps = self._search_steps(terrain)
+        try:
+            request = next(steps)
+            while True:
+                request = steps.send(self._verify(terrain, *request))
+        except StopIteration as stop:
+            result = stop.value
+        result.wall_seconds = time.perf_counter() - t0 - compile_s
+        return result
+
+    def search_many(self, terrains: list[terrain_lib.Terrain],
+                    on_result=None) -> list[SearchResult]:
+        """Searches every terrain of ``terrains`` (same stone count) in lock step: each round,
+        every unfinished search runs until it asks for a verification, and all their
+        candidates are verified in one batched call over the terrains (``compile_many``).
+
+        ``on_result(index, result)`` is called as each search ends. A result's wall time is
+        its own search time plus the whole duration of every verification call it took part
+        in (compilation apart).
+        """
+        results: list[SearchResult | None] = [None] * len(terrains)
+        if self._many_envs < len(terrains):
+            self.compile_many(terrains[0], len(terrains))
+        k = self.config.max_candidates
+        live = {}
+        own = [0.0] * len(terrains)
+        for i, t in enumerate(terrains):
+            live[i] = (self._search_steps(t), None)
+        while live:
+            requests = {}
+            for i, (steps, reply) in list(live.items()):
+                t0 = time.perf_counter()
+                try:
+                    requests[i] = next(steps) if reply is None else steps.send(reply)
+                except StopIteration as stop:
+                    results[i] = stop.value
+                    del live[i]
+                own[i] += time.perf_counter() - t0
+                if results[i] is not None:
+                    results[i].wall_seconds = own[i]
+                    if on_result is not None:
+                        on_result(i, results[i])
+            if not requests:
+                break
+            order = list(requests)
+            fill = [order[j % len(order)] for j in range(self._many_envs)]
+            plans = np.concatenate([requests[i][0] for i in fill])          # [E * K, T, 4, 3]
+            tb = jax.tree.map(lambda *x: np.repeat(np.stack(x), k, axis=0),
+                              *[terrains[i] for i in fill])
+            n = max(requests[i][1] for i in order)
+            t0 = time.perf_counter()
+            v = jax.tree.map(np.asarray, self._verify_many(tb, plans, n))
+            dt = time.perf_counter() - t0
+            for slot, i in enumerate(order):
+                own[i] += dt
+                live[i] = (live[i][0], jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v))
+        return results
+
+    def compile_many(self, terrain: terrain_lib.Terrain, num_envs: int) -> float:
+        """Compiles the verification of ``num_envs`` terrains x ``max_candidates`` plans
+        (``search_many`` of up to ``num_envs`` terrains); returns the seconds (0 when done)."""
+        if self._many_envs == num_envs:
+            return 0.0
+        t0 = time.perf_counter()
+        cfg = self.config
+        fn = terrain_lib.verify_function(self.robot, self.verify_config, self._residual,
+                                         batched_terrain=True)
+        params = ctrl.default_params(self.robot)
+        b = num_envs * cfg.max_candidates
+        tb = jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[None], b, axis=0), terrain)
+        plans = jnp.zeros((b, cfg.max_transitions, 4, 3), jnp.float32)
+        compiled = fn.lower(params, tb, plans, jnp.zeros((), jnp.int32)).compile()
+        self._verify_many = lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
+                                                     jnp.asarray(n, jnp.int32))
+        self._many_envs = num_envs
+        self._compile_scoring()
+        dt = time.perf_counter() - t0
+        self.compile_seconds += dt
+        return dt
+
+    def _search_steps(self, terrain: terrain_lib.Terrain):
+        """The search as a generator: yields verification requests (footholds [K, T, 4, 3],
+        transitions to simulate), receives their ``Verification`` [K], returns the
+        ``SearchResult`` (its wall time is set by the caller)."""
+        cfg = self.config
         centers = np.asarray(terrain.centers)
         present = np.asarray(terrain.present)
         goal = tuple(int(i) for i in np.asarray(terrain.goal))
@@ -413,14 +509,15 @@ class Planner:
         found = None
 
         def verify_pending():
-            nonlocal found, compile_in_search
-            compile_in_search += self.compile(terrain)
+            nonlocal found
             plans = [p for _, p, _ in pending]
             stones = np.stack([_pad(np.asarray(p[1:]), cfg.max_transitions) for p in plans])
-            # Always max_candidates plans per call (repeats fill the batch): one compiled shape.
+            # Always max_candidates plans per call (repeats fill the batch): one compiled shape;
+            # only the longest candidate's transitions are simulated (shorter ones stand on
+            # their goal stones meanwhile).
             fill = np.arange(cfg.max_candidates) % len(plans)
             footholds = centers[stones][fill]
-            v = self._verify(terrain, footholds)
+            v = yield footholds, max(len(p) - 1 for p in plans)
             ok = np.asarray(v.success)
             stats["rollouts"] += len(plans)
             stats["calls"] += 1
@@ -496,10 +593,10 @@ class Planner:
                 backup(i, 0.0 if reached else hstar)
             if pending and (len(pending) >= cfg.max_candidates
                             or iteration % cfg.iterations_per_round == 0):
-                verify_pending()
+                yield from verify_pending()
         if pending and found is None:
-            verify_pending()
-        wall = time.perf_counter() - t0 - compile_in_search
+            yield from verify_pending()
+        wall = 0.0
         if found is not None:
             plan, feet, err, v = found
             return SearchResult(True, plan, feet, iteration, stats["rollouts"], stats["calls"],
@@ -554,6 +651,48 @@ def plan_json(result: SearchResult, terrain: terrain_lib.Terrain, meta: dict) ->
             "terrain": terrain_lib.to_json(terrain)}
 
 
+def _report(out, csv_path, seed, terrain, r, compile_s, meta, picture: bool) -> None:
+    """Prints one search's outcome and writes its plan JSON, picture and CSV row."""
+    import csv
+    import json
+    name = "terrain" if seed is None else f"env{seed}"
+    (out / f"{name}_plan.json").write_text(
+        json.dumps(plan_json(r, terrain, {"env_seed": seed, **meta})) + "\n")
+    err = "-" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.2f} cm"
+    print(f"{name}: {'plan found and verified' if r.success else 'no plan found'}; "
+          f"{r.iterations} iterations, {r.verification_rollouts} verification rollouts "
+          f"in {r.verification_calls} calls, {r.wall_seconds:.2f} s"
+          + (f" (+ {compile_s:.1f} s compile)" if compile_s else "")
+          + f", contact error {err}", flush=True)
+    if r.success:
+        print("  plan (stones FL FR RL RR): " + " -> ".join(
+            "(" + " ".join(str(int(x)) for x in row) + ")" for row in r.plan))
+    if picture:
+        try:
+            from mjxplan import viz
+            tr = r.verification.transitions if r.verification is not None else None
+            start = np.asarray(terrain.centers)[np.asarray(terrain.start)][None]
+            path = None if r.footholds is None else np.concatenate([start, r.footholds])
+            got = None if tr is None else np.concatenate(
+                [start, np.asarray(tr.achieved)[:len(r.plan)]])
+            viz.terrain_png(out / f"{name}.png", terrain, path, got, r.success,
+                            title=f"{name} {meta['gait']} {meta['method']}")
+        except ImportError:
+            pass
+    if seed is not None:
+        new = not csv_path.exists()
+        with csv_path.open("a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(CSV_FIELDS)
+            w.writerow([seed, meta["gait"], f"{meta['size_ratio']:g}", meta["method"],
+                        meta["adjust"], f"{meta['alpha']:g}", f"{meta['beta']:g}",
+                        int(r.success), r.iterations, r.verification_rollouts,
+                        r.verification_calls, f"{r.wall_seconds:.3f}",
+                        "" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.3f}",
+                        "" if r.plan is None else json.dumps(np.asarray(r.plan).tolist())])
+
+
 def parser():
     d = SearchConfig()
     p = cli.Parser(prog="python -m mjxplan.search",
@@ -572,6 +711,9 @@ def parser():
                    default=d.max_iterations)
     p.add_argument("--max-candidates", type=cli.integer("--max-candidates", True),
                    default=d.max_candidates, help="plans per batched verification call")
+    p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
+                   help="environments searched in lock step, their candidates verified in one "
+                        "batched call (default: 1 on a CPU, 128 on an accelerator)")
     p.add_argument("--out", default="search_out", help="directory for plans, pictures, CSV")
     p.add_argument("--no-picture", action="store_true", help="skip the top-down PNG")
     return p
@@ -579,7 +721,6 @@ def parser():
 
 def main(argv: list[str] | None = None) -> int:
     import csv
-    import json
     import sys
     from pathlib import Path
 
@@ -613,58 +754,44 @@ def main(argv: list[str] | None = None) -> int:
             for row in csv.DictReader(f):
                 done.add((row["env_seed"], row["gait"], row["size_ratio"], row["method"],
                           row["adjust"], row["alpha"], row["beta"]))
-    any_found = False
+    todo = []
     for seed, terrain in terrains:
-        if terrain is None:
-            terrain = terrain_lib.from_seed(seed, ratio)
         key = (str(seed), args.gait, f"{args.size_ratio:g}", args.method, str(args.adjust),
                f"{args.alpha:g}", f"{args.beta:g}")
         if seed is not None and key in done:
             print(f"env {seed}: already in {csv_path}, skipped")
             continue
-        before = planner.compile_seconds
-        r = planner.search(terrain)
-        compile_s = planner.compile_seconds if planner.compile_seconds != before else 0.0
-        any_found |= r.success
-        name = "terrain" if seed is None else f"env{seed}"
-        meta = {"env_seed": seed, "gait": args.gait, "size_ratio": args.size_ratio,
-                "method": args.method, "adjust": args.adjust, "alpha": args.alpha,
-                "beta": args.beta}
-        (out / f"{name}_plan.json").write_text(json.dumps(plan_json(r, terrain, meta)) + "\n")
-        err = "-" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.2f} cm"
-        print(f"{name}: {'plan found and verified' if r.success else 'no plan found'}; "
-              f"{r.iterations} iterations, {r.verification_rollouts} verification rollouts "
-              f"in {r.verification_calls} calls, {r.wall_seconds:.2f} s"
-              + (f" (+ {compile_s:.1f} s compile)" if compile_s else "")
-              + f", contact error {err}")
-        if r.success:
-            print("  plan (stones FL FR RL RR): " + " -> ".join(
-                "(" + " ".join(str(int(x)) for x in row) + ")" for row in r.plan))
-        if not args.no_picture:
-            try:
-                from mjxplan import viz
-                tr = r.verification.transitions if r.verification is not None else None
-                start = np.asarray(terrain.centers)[np.asarray(terrain.start)][None]
-                path = None if r.footholds is None else np.concatenate([start, r.footholds])
-                got = None if tr is None else np.concatenate(
-                    [start, np.asarray(tr.achieved)[:len(r.plan)]])
-                viz.terrain_png(out / f"{name}.png", terrain, path, got, r.success,
-                                title=f"{name} {args.gait} {args.method}")
-            except ImportError:
-                pass
-        if seed is not None:
-            new = not csv_path.exists()
-            with csv_path.open("a", newline="") as f:
-                w = csv.writer(f)
-                if new:
-                    w.writerow(CSV_FIELDS)
-                w.writerow([seed, args.gait, f"{args.size_ratio:g}", args.method, args.adjust,
-                            f"{args.alpha:g}", f"{args.beta:g}", int(r.success), r.iterations,
-                            r.verification_rollouts, r.verification_calls,
-                            f"{r.wall_seconds:.3f}",
-                            "" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.3f}",
-                            "" if r.plan is None else json.dumps(np.asarray(r.plan).tolist())])
-    return 0 if any_found or not terrains else 1
+        todo.append((seed, terrain if terrain is not None else terrain_lib.from_seed(seed, ratio)))
+    meta = {"gait": args.gait, "size_ratio": args.size_ratio, "method": args.method,
+            "adjust": args.adjust, "alpha": args.alpha, "beta": args.beta}
+    found = []
+
+    def report(seed, terrain, r, compile_s):
+        found.append(r.success)
+        _report(out, csv_path, seed, terrain, r, compile_s, meta, not args.no_picture)
+
+    batch = args.batch_envs or (1 if jax.default_backend() == "cpu" else 128)
+    t_start = time.perf_counter()
+    if batch == 1 or len(todo) == 1:
+        for seed, terrain in todo:
+            before = planner.compile_seconds
+            r = planner.search(terrain)
+            report(seed, terrain, r, planner.compile_seconds - before)
+    else:
+        for lo in range(0, len(todo), batch):
+            chunk = todo[lo:lo + batch]
+            before = planner.compile_seconds
+            planner.compile_many(chunk[0][1], min(batch, len(todo)))
+            compile_s = planner.compile_seconds - before
+            planner.search_many([t for _, t in chunk], on_result=lambda i, r: report(
+                chunk[i][0], chunk[i][1], r, compile_s if i == 0 else 0.0))
+    if len(todo) > 1:
+        total = time.perf_counter() - t_start - planner.compile_seconds
+        print(f"{sum(found)} / {len(todo)} plans found; {total:.1f} s in total "
+              f"(compile apart: {planner.compile_seconds:.1f} s), {batch} environment(s) per "
+              "batch")
+    any_found = any(found)
+    return 0 if any_found or not todo else 1
 
 
 if __name__ == "__main__":

@@ -398,34 +398,48 @@ def stone_under(terrain: Terrain, points: jax.Array) -> jax.Array:
 
 def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams,
                terrain: Terrain, plan: jax.Array,
-               residual_fn: rollout_lib.ResidualFn | None = None) -> Verification:
-    """Verifies one plan [T, 4, 3] (footholds, world contact points) on one terrain."""
+               residual_fn: rollout_lib.ResidualFn | None = None,
+               num_transitions: int | jax.Array | None = None) -> Verification:
+    """Verifies one plan [T, 4, 3] (footholds, world contact points) on one terrain.
+
+    ``num_transitions`` (default T, may be traced): only the plan's first n transitions are
+    executed and judged, then the settle period; the skipped cycles cost nothing when n is
+    shared by a batch (see ``rollout.rollout``).
+    """
     with jax.default_matmul_precision("highest"):      # see rollout.rollout
-        return _verify_one(robot, config, params, terrain, plan, residual_fn)
+        return _verify_one(robot, config, params, terrain, plan, residual_fn, num_transitions)
 
 
-def _verify_one(robot, config, params, terrain, plan, residual_fn) -> Verification:
+def _verify_one(robot, config, params, terrain, plan, residual_fn,
+                num_transitions) -> Verification:
     m = world_model(robot, terrain)
     qpos, q_hold = start_qpos(robot, terrain)
     d = rollout_lib.init_data(robot, qpos, model=m)
     steps = int(round(config.hold_seconds / config.rollout.controller.physics_dt))
     d, _ = rollout_lib.pd_hold(robot, d, steps, q_ref=q_hold, model=m)
     tr = rollout_lib.rollout(robot, config.rollout, params, plan, qpos=d.qpos, qvel=d.qvel,
-                             residual_fn=residual_fn, model=m)
-    on_goal = (jnp.all(on_stones(terrain, terrain.goal, tr.achieved[-1], config.top_tolerance))
-               & jnp.all(tr.slip[-1] <= config.settle_slip))
+                             residual_fn=residual_fn, model=m, num_transitions=num_transitions)
+    last = jnp.sum(tr.active) - 1
+    on_goal = (jnp.all(on_stones(terrain, terrain.goal, tr.achieved[last], config.top_tolerance))
+               & jnp.all(tr.slip[last] <= config.settle_slip))
     target_stone = stone_under(terrain, tr.targets)                          # [T, 4]
     landed = jax.vmap(lambda s, p: jnp.all(on_stones(terrain, s, p, config.top_tolerance)))(
         target_stone, tr.achieved)
-    success = jnp.all(tr.success & landed) & on_goal
+    success = jnp.all((tr.success & landed) | ~tr.active) & on_goal
     return Verification(success=success, landed=landed, on_goal=on_goal,
-                        contact_error=tr.contact_error.mean(), transitions=tr)
+                        contact_error=(tr.contact_error.mean(-1) * tr.active).sum()
+                        / jnp.maximum(tr.active.sum(), 1), transitions=tr)
 
 
 def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfig,
            params: ctrl.ControllerParams | None = None,
-           residual_fn: rollout_lib.ResidualFn | None = None) -> Verification:
+           residual_fn: rollout_lib.ResidualFn | None = None,
+           num_transitions: int | None = None) -> Verification:
     """Batched verification: ``plans`` [B, T, 4, 3] on one terrain or on terrains [B].
+
+    ``num_transitions``: execute only the first n transitions of every plan (a traced scalar
+    shared by the batch: one compilation serves every n; the cycles past n + settle are
+    skipped). Default: all T.
 
     Compiled once per (robot, config, shapes, residual_fn) and cached.
 
@@ -435,7 +449,9 @@ def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfi
     params = ctrl.default_params(robot) if params is None else params
     batched_terrain = terrain.centers.ndim == 3
     fn = verify_function(robot, config, residual_fn, batched_terrain)
-    return fn(params, terrain, jnp.asarray(plans, jnp.float32))
+    plans = jnp.asarray(plans, jnp.float32)
+    n = plans.shape[1] if num_transitions is None else num_transitions
+    return fn(params, terrain, plans, jnp.asarray(n, jnp.int32))
 
 
 _VERIFY_CACHE: dict = {}
@@ -443,12 +459,14 @@ _VERIFY_CACHE: dict = {}
 
 def verify_function(robot: Robot, config: VerifyConfig, residual_fn=None,
                     batched_terrain: bool = False):
-    """The jitted, vmapped ``verify_one`` (params, terrain(s), plans [B, T, 4, 3]), cached."""
+    """The jitted, vmapped ``verify_one`` (params, terrain(s), plans [B, T, 4, 3],
+    num_transitions [] int32 shared by the batch), cached."""
     # Configs hold arrays (not hashable): key on identity and keep the objects alive.
     key = (id(robot), id(config), id(residual_fn), batched_terrain)
     if key not in _VERIFY_CACHE:
         one = functools.partial(verify_one, robot, config, residual_fn=residual_fn)
-        fn = jax.jit(jax.vmap(one, in_axes=(None, 0 if batched_terrain else None, 0)))
+        fn = jax.jit(jax.vmap(lambda prm, t, p, n: one(prm, t, p, num_transitions=n),
+                              in_axes=(None, 0 if batched_terrain else None, 0, None)))
         _VERIFY_CACHE[key] = (robot, config, residual_fn, fn)
     return _VERIFY_CACHE[key][-1]
 

@@ -104,6 +104,20 @@ def test_unreachable_goal_ends_without_a_plan(planner):
     assert r.iterations <= CFG.max_iterations
 
 
+def test_search_many_matches_one_by_one(planner):
+    """Lock-step searches with batched verification across terrains give the one-by-one
+    results (plan found where it exists, none where the goal is out of reach)."""
+    near, far = (terrain_lib.from_json(_one_step_terrain(f)) for f in (0.0, 1.0))
+    seen = []
+    many = planner.search_many([near, far, near], on_result=lambda i, r: seen.append(i))
+    assert sorted(seen) == [0, 1, 2]
+    for r in (many[0], many[2]):
+        assert r.success and r.verification_rollouts == 1
+        np.testing.assert_array_equal(r.plan, [GOAL])
+        assert r.contact_error < 0.02
+    assert not many[1].success and many[1].verification_rollouts == 0
+
+
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "mjxplan.search", *args], capture_output=True,
                           text=True)
