@@ -1,23 +1,36 @@
 #!/bin/bash
-# The GPU work of one session, in phases (one device call each; results under $OUT):
-#   data   the paper-sized datasets (143 000 transitions per gait, benchmarks.collect rows) and the
-#          checkpoints trained on them ($OUT/checkpoints.tar.gz)
-#   bench  controller throughput (jump, batch 16384) and batched verification cost (64 vs 1 plan)
-# Usage on the device machine: bash benchmarks/gpu_session.sh data|bench
+# The GPU work of one session, in phases (one device call each). Logs, CSVs and checkpoints
+# are packed into $OUT/results.tar.gz after every step (what finished survives a timeout);
+# benchmark rows go to $OUT/BENCHMARKS.md.
+#   data    the paper-sized datasets (143 000 transitions per gait, benchmarks.collect rows) and
+#           the networks trained on them (results.tar.gz: ck/GAIT/...)
+#   bench   controller throughput (jump, batch 16384) and batched verification cost (64 vs 1)
+#   search  seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust, alpha 0.2, beta 0.4),
+#           then seeds 0-9 one at a time (per-environment wall time)
+# Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
-set -o pipefail
-nvidia-smi -L
-case "$1" in
+R=/tmp/res; mkdir -p $R
+pack() { tar czf $OUT/results.tar.gz -C $R .; }
+nvidia-smi -L | tee $R/gpu.txt
+for phase in "$@"; do
+case "$phase" in
 data)
   for g in jump trot; do
     timeout 150 python3 -m benchmarks.collect --gait $g --transitions 143000 --num-envs 16384 \
-      --plan-length 9 --seed 0 --out /tmp/data/$g 2>&1 | tee $OUT/collect_$g.txt
-    timeout 140 python3 -m mjxplan.train --data /tmp/data/$g --out /tmp/ck/$g \
-      2>$OUT/train_log_$g.txt | tee $OUT/train_$g.txt
-    tar czf $OUT/checkpoints.tar.gz -C /tmp/ck .
+      --plan-length 9 --seed 0 --out /tmp/data/$g > $R/collect_$g.txt 2>&1
+    timeout 140 python3 -m mjxplan.train --data /tmp/data/$g --out $R/ck/$g \
+      > $R/train_$g.txt 2>$R/train_log_$g.txt
+    pack
   done ;;
 bench)
   timeout 330 python3 -m benchmarks.controller --sections throughput --throughput-transitions 10 \
-    --batch 16384 --throughput-gaits jump 2>&1 | tee $OUT/throughput.txt
-  timeout 200 python3 -m benchmarks.terrain --sections verify 2>&1 | tee $OUT/verify.txt ;;
+    --batch 16384 --throughput-gaits jump > $R/throughput.txt 2>&1; pack
+  timeout 200 python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
+search)
+  S="python3 -m mjxplan.search --size-ratio 0.5 --alpha 0.2 --beta 0.4 --no-picture"
+  timeout 300 $S --env-seed 0-99 --out /tmp/s100 > $R/search_0-99.txt 2>&1
+  cp /tmp/s100/results.csv $R/search_0-99.csv; pack
+  timeout 200 $S --env-seed 0-9 --batch-envs 1 --out /tmp/s10 > $R/search_0-9_single.txt 2>&1
+  cp /tmp/s10/results.csv $R/search_0-9_single.csv; pack ;;
 esac
+done
