@@ -5,8 +5,9 @@
 #   data    the paper-sized datasets (143 000 transitions per gait, benchmarks.collect rows) and
 #           the networks trained on them (results.tar.gz: ck/GAIT/...)
 #   bench   controller throughput (jump, batch 16384) and batched verification cost (64 vs 1)
-#   search  seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust, alpha 0.2, beta 0.4),
-#           then seeds 0-9 one at a time (per-environment wall time)
+#   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
+#           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), then
+#           seeds 0-49 of the other variants of issue 7
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R
@@ -27,10 +28,13 @@ bench)
     --batch 16384 --throughput-gaits jump > $R/throughput.txt 2>&1; pack
   timeout 200 python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
 search)
-  S="python3 -m mjxplan.search --size-ratio 0.5 --alpha 0.2 --beta 0.4 --no-picture"
-  timeout 300 $S --env-seed 0-99 --out /tmp/s100 > $R/search_0-99.txt 2>&1
-  cp /tmp/s100/results.csv $R/search_0-99.csv; pack
-  timeout 200 $S --env-seed 0-9 --batch-envs 1 --out /tmp/s10 > $R/search_0-9_single.txt 2>&1
-  cp /tmp/s10/results.csv $R/search_0-9_single.csv; pack ;;
+  B="python3 -m benchmarks.search --out /tmp/sb"
+  timeout 240 $B --seeds 0-99 --variants jump:0.5:dyn:adjust:0.2:0.4 > $R/search_0-99.txt 2>&1
+  pack
+  timeout 150 $B --seeds 0-9 --batch-envs 1 --out /tmp/sb1 --variants jump:0.5:dyn:adjust:0.2:0.4 \
+    > $R/search_0-9_single.txt 2>&1; pack
+  timeout 400 $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \
+    jump:0.5:kin:adjust:0.2:0.4 > $R/search_more.txt 2>&1
+  cp -r /tmp/sb /tmp/sb1 $R/ 2>/dev/null; pack ;;
 esac
 done

@@ -3,17 +3,21 @@ batched verification of candidate plans in MJX (DESIGN.md §8; the paper's Algor
 
 A search state is the stone under each foot (FL, FR, RL, RR). One iteration:
 
-1. Selection: from the root, unvisited children first (highest heuristic), else the highest UCB
-   ``W/N + C sqrt(ln N_parent / N)``.
+1. Selection: from the root, unvisited children first (the goal state, else the highest
+   heuristic), else the highest UCB ``W/N + C sqrt(ln N_parent / N)``.
 2. Expansion: the successors are the Cartesian product of each foot's stones within ``reach`` of
    its current stone, minus the kinematically infeasible ones (``kinematic_mask``: two feet on
    one stone, crossing legs, a stance the legs cannot span, a transition too long) and, for the
    ``dyn`` method, the dynamically infeasible ones: the state predictor carries the robot's
    state down the search path and the classifier scores **all surviving successors in one
    jitted batch** (``score_successors``); those with ``sigmoid(logit / 5) < t_feasible`` go.
-3. Simulation: ``n_sim`` greedy steps along ``h = h_goal + alpha h_safety + beta h_accuracy``;
-   the reward is the last maximum h*. A simulation that reaches the goal yields a candidate
-   plan.
+3. Simulation: ``n_sim`` greedy steps along ``h = h_goal + alpha h_safety + beta h_accuracy``
+   (a step onto the goal state is always taken when it is a successor: with alpha, beta > 0 the
+   goal's small lead in h_goal was often outweighed, measured on seed 0 at ratio 0.50: no
+   candidate in 10 000 iterations); the reward is the last maximum h*. A simulation that
+   reaches the goal yields a candidate plan. ``n_sim`` = 5 rather than the paper's ~2: on
+   seeds 0-9 (ratio 0.50, jump, alpha 0.2, beta 0.4) the median number of iterations to the
+   first candidates fell from 80 to 16.
 4. Backup of the reward along the path.
 
 Candidates are gathered over ``iterations_per_round`` iterations and verified together in one
@@ -58,7 +62,7 @@ class SearchConfig:
       alpha, beta: weights of h_safety and h_accuracy.
       max_iterations: iteration budget.
       ucb_c: UCB exploration constant.
-      n_sim: greedy simulation steps.
+      n_sim: greedy simulation steps (see the module docstring for why 5).
       t_feasible: pruning threshold on sigmoid(logit / 5).
       reach_factor: a foot may move to stones within this x the straight-leg reach (0.43 m).
         The paper's 0.55 (0.23 m) left the goal kinematically unreachable on seeds 0 and 6 at
@@ -81,7 +85,7 @@ class SearchConfig:
     beta: float = 0.0
     max_iterations: int = 10000
     ucb_c: float = 0.01
-    n_sim: int = 2
+    n_sim: int = 5
     t_feasible: float = 0.65
     reach_factor: float = 0.65
     stance_tolerance: float = 0.12
@@ -476,6 +480,11 @@ class Planner:
             node = nodes[i]
             succ, h, scored = evaluate(node)
             node.children = []
+            if len(succ):                         # the goal first, then by h
+                order = np.lexsort((-h, ~np.all(succ == goal_idx, axis=-1)))
+                succ, h = succ[order], h[order]
+                if scored is not None:
+                    scored = {key: v[order] for key, v in scored.items()}
             for k in range(len(succ)):
                 child = _Node(stones=tuple(int(x) for x in succ[k]), parent=i,
                               h=float(h[k]))
@@ -543,7 +552,7 @@ class Planner:
                     break
                 fresh = [c for c in kids if nodes[c].visits == 0]
                 if fresh:
-                    i = max(fresh, key=lambda c: nodes[c].h)
+                    i = max(fresh, key=lambda c: (nodes[c].stones == goal, nodes[c].h))
                     break
                 ln = math.log(max(nodes[i].visits, 1))
                 i = max(kids, key=lambda c: nodes[c].value / nodes[c].visits
@@ -566,12 +575,13 @@ class Planner:
                     kids = [nodes[c] for c in node.children if not nodes[c].dead]
                     if not kids:
                         break
-                    best = max(kids, key=lambda n: n.h)
+                    best = max(kids, key=lambda n: (n.stones == goal, n.h))
                 else:
                     succ, h, scored = evaluate(sim)
                     if len(succ) == 0:
                         break
-                    k = int(np.argmax(h))
+                    at_goal = np.all(succ == goal_idx, axis=-1)
+                    k = int(np.argmax(at_goal)) if at_goal.any() else int(np.argmax(h))
                     best = _Node(stones=tuple(int(x) for x in succ[k]), parent=-1,
                                  h=float(h[k]))
                     if scored is not None:
