@@ -75,7 +75,11 @@ class SearchConfig:
       max_transitions: the longest plan verified; shorter ones are padded (standing on the
         goal) up to the longest plan of their verification call.
       iterations_per_round: iterations between batched verification calls.
-      max_candidates: verify at once when this many candidates are pending.
+      max_candidates: verify at once when this many candidates are pending (plans per
+        verification call). None: 1 on a CPU, where a rollout batch costs about its size
+        times one plan and the first candidate usually passes (measured, seeds 0-7 at ratio
+        0.50: median search 0.5 s with 1, 2.8 s with 8), and 8 on an accelerator, where 8
+        plans cost little more than 1.
     """
 
     gait: str = "jump"
@@ -94,7 +98,7 @@ class SearchConfig:
     max_centroid_step: float = 0.25
     max_transitions: int = 8
     iterations_per_round: int = 16
-    max_candidates: int = 8
+    max_candidates: int | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -280,6 +284,9 @@ class Planner:
         if config.method not in METHODS:
             raise ValueError(f"unknown method {config.method!r}; expected one of "
                              f"{', '.join(METHODS)}")
+        if config.max_candidates is None:
+            config = dataclasses.replace(
+                config, max_candidates=1 if jax.default_backend() == "cpu" else 8)
         self.config = config
         self.robot = robot_lib.load(num_stones=num_stones)
         needs_nets = config.method == "dyn" or config.alpha or config.beta or config.adjust
@@ -720,7 +727,8 @@ def parser():
     p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
                    default=d.max_iterations)
     p.add_argument("--max-candidates", type=cli.integer("--max-candidates", True),
-                   default=d.max_candidates, help="plans per batched verification call")
+                   default=d.max_candidates, help="plans per batched verification call "
+                   "(default: 1 on a CPU, 8 on an accelerator)")
     p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
                    help="environments searched in lock step, their candidates verified in one "
                         "batched call (default: 1 on a CPU, 128 on an accelerator)")
