@@ -20,6 +20,10 @@ A search state is the stone under each foot (FL, FR, RL, RR). One iteration:
    first candidates fell from 80 to 16.
 4. Backup of the reward along the path.
 
+Before the first iteration a breadth-first search over distinct kinematically feasible states
+(``kinematic_depth``) checks that the goal can be reached at all within ``max_transitions``;
+when it cannot, the search ends at once without a plan (0 iterations).
+
 Candidates are gathered over ``iterations_per_round`` iterations and verified together in one
 batched ``terrain.verify`` call (with learned target adjustment when ``adjust``); a failed plan
 backs up -h*, the first verified plan ends the search.
@@ -65,13 +69,19 @@ class SearchConfig:
       n_sim: greedy simulation steps (see the module docstring for why 5).
       t_feasible: pruning threshold on sigmoid(logit / 5).
       reach_factor: a foot may move to stones within this x the straight-leg reach (0.43 m).
-        The paper's 0.55 (0.23 m) left the goal kinematically unreachable on seeds 0 and 6 at
-        ratio 0.50 (measured by breadth-first search): the centre jitter makes one-column
-        moves up to 0.26 m long. 0.65 (0.28 m) reaches it on seeds 0-7.
       stance_tolerance: largest horizontal distance (m) of a foot from its nominal place
         relative to the stance centroid.
       min_width, min_length: smallest left-right and front-rear foot separations (m).
       max_centroid_step: largest stance-centroid displacement per transition (m).
+        The three limits above are loose on purpose: the learned pruning judges what the
+        controller can do. Measured by breadth-first search over kinematic states
+        (``kinematic_depth``), seeds 0-49: the paper's reach 0.55 (0.23 m) leaves the goal
+        out of reach on seeds 0 and 6 at ratio 0.50 (the centre jitter makes one-column moves
+        up to 0.26 m long); reach 0.65 with stance tolerance 0.12 and centroid step 0.25
+        left it out of reach on 11 seeds at ratio 0.50 and 10 at 0.70 (rows of missing stones
+        need a wider stance or a two-column move); 0.80 / 0.16 / 0.35 reach it on all 50 at
+        both ratios, and the 10 seeds that had failed at 0.50 were then all solved and
+        verified (jump, dyn + adjust).
       max_transitions: the longest plan verified; shorter ones are padded (standing on the
         goal) up to the longest plan of their verification call.
       iterations_per_round: iterations between batched verification calls.
@@ -91,11 +101,11 @@ class SearchConfig:
     ucb_c: float = 0.01
     n_sim: int = 5
     t_feasible: float = 0.65
-    reach_factor: float = 0.65
-    stance_tolerance: float = 0.12
+    reach_factor: float = 0.80
+    stance_tolerance: float = 0.16
     min_width: float = 0.08
     min_length: float = 0.20
-    max_centroid_step: float = 0.25
+    max_centroid_step: float = 0.35
     max_transitions: int = 8
     iterations_per_round: int = 16
     max_candidates: int | None = None
@@ -154,6 +164,32 @@ def successors(neighbours: list[np.ndarray], centers: np.ndarray, current: np.nd
     bad = kinematic_mask(centers, current, cand, nominal_xy, config)
     keep = ~np.any(np.stack(list(bad.values())), axis=0)
     return cand[keep]
+
+
+def kinematic_depth(neighbours: list[np.ndarray], centers: np.ndarray, start: tuple,
+                    goal: tuple, nominal_xy: np.ndarray, config: SearchConfig) -> int | None:
+    """Fewest transitions from ``start`` to ``goal`` (stone 4-tuples) through kinematically
+    feasible states, by breadth-first search over distinct states, or None when the goal is
+    not reachable within ``config.max_transitions``. A bound for both methods: learned pruning
+    only removes successors. (The MCTS tree does not merge equal states, so on a terrain
+    whose goal is out of reach it would spend its whole budget re-expanding a few dozen.)"""
+    if start == goal:
+        return 0
+    frontier, seen = {start}, {start}
+    for depth in range(1, config.max_transitions + 1):
+        nxt = set()
+        for state in frontier:
+            for succ in successors(neighbours, centers, np.asarray(state), nominal_xy, config):
+                key = tuple(int(x) for x in succ)
+                if key == goal:
+                    return depth
+                if key not in seen:
+                    seen.add(key)
+                    nxt.add(key)
+        if not nxt:
+            return None
+        frontier = nxt
+    return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -463,6 +499,8 @@ class Planner:
         def goal_h(succ):
             return h_goal(centers, succ, goal_idx, d_max)
 
+        if kinematic_depth(neighbours, centers, start, goal, self.nominal_xy, cfg) is None:
+            return SearchResult(False, None, None, 0, 0, 0, 0.0, float("nan"), 0)
         state, pos, yaw = self.start_state(terrain)
         nodes = [_Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)]
 

@@ -98,6 +98,17 @@ def test_goal_one_step_away_is_found_at_once(planner):
     assert r.contact_error < 0.02
 
 
+def test_kinematic_depth_counts_transitions_or_says_unreachable(planner):
+    for far, depth in ((0.0, 1), (1.0, None)):
+        t = terrain_lib.from_json(_one_step_terrain(far))
+        centers = np.asarray(t.centers)
+        nb = search_lib.neighbour_table(t, planner.reach)
+        assert search_lib.kinematic_depth(nb, centers, tuple(START), tuple(GOAL),
+                                          planner.nominal_xy, CFG) == depth
+    assert search_lib.kinematic_depth(nb, centers, tuple(GOAL), tuple(GOAL),
+                                      planner.nominal_xy, CFG) == 0
+
+
 def test_unreachable_goal_ends_without_a_plan(planner):
     r = planner.search(terrain_lib.from_json(_one_step_terrain(far=1.0)))
     assert not r.success and r.plan is None and r.verification_rollouts == 0
