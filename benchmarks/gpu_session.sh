@@ -4,7 +4,8 @@
 # benchmark rows go to $OUT/BENCHMARKS.md.
 #   data    the paper-sized datasets (143 000 transitions per gait, benchmarks.collect rows) and
 #           the networks trained on them (results.tar.gz: ck/GAIT/...)
-#   bench   controller throughput (jump, batch 16384) and batched verification cost (64 vs 1)
+#   throughput  controller throughput (jump, batch 16384)
+#   verify  batched verification cost (64 plans vs 1)
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), then
 #           seeds 0-49 of the other variants of issue 7
@@ -23,9 +24,10 @@ data)
       > $R/train_$g.txt 2>$R/train_log_$g.txt
     pack
   done ;;
-bench)
+throughput)
   timeout 330 python3 -m benchmarks.controller --sections throughput --throughput-transitions 10 \
-    --batch 16384 --throughput-gaits jump > $R/throughput.txt 2>&1; pack
+    --batch 16384 --throughput-gaits jump > $R/throughput.txt 2>&1; pack ;;
+verify)
   timeout 200 python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
 search)
   B="python3 -m benchmarks.search --out /tmp/sb"
