@@ -128,6 +128,7 @@ class RolloutConfig:
         back standing at the initial state and the rest of the plan is shifted (per foot) so
         that its next stance is the initial feet; the plan goes on from there. Data
         collection uses this so that no simulated cycle is wasted after a failure.
+      record_qpos: also return ``Transitions.qpos_trace`` (for animations).
     """
 
     controller: ctrl.ControllerConfig
@@ -136,6 +137,7 @@ class RolloutConfig:
     min_base_height: float = 0.12
     max_tilt: float = 1.0
     reset_on_failure: bool = False
+    record_qpos: bool = False
 
 
 def default_rollout_config(gait: str, **overrides) -> RolloutConfig:
@@ -171,6 +173,8 @@ class Transitions:
         (``reset_on_failure``); its ``targets`` are the shifted ones.
       peak_torque_ratio: [T, 4, 3] largest |torque| / limit during the cycle.
       active: [T] bool the transition was executed (``rollout``'s ``num_transitions``).
+      qpos_trace: [T + settle, R, nq] qpos at the end of every re-plan interval (R per
+        cycle) with ``RolloutConfig.record_qpos`` (for animations), else None.
     """
 
     state_before: wbc.RobotState
@@ -188,6 +192,7 @@ class Transitions:
     peak_torque_ratio: jax.Array
     reset: jax.Array
     active: jax.Array
+    qpos_trace: jax.Array | None = None
 
 
 @struct.dataclass
@@ -301,7 +306,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         cs = cs.replace(forces=jnp.nan_to_num(cs.forces))
         carry, flags = jax.lax.scan(physics_step, carry.replace(cs=cs), None,
                                     length=cc.replan_steps)
-        return carry, flags
+        return carry, (flags, carry.d.qpos if config.record_qpos else None)
 
     def reset(carry: _Carry, c):
         """Back to the initial state; the plan from foothold c on is shifted per foot so that
@@ -326,20 +331,23 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
             res = jnp.where(c < n_tr, jnp.nan_to_num(res), 0.0)
             fh = carry.cs.footholds.at[nxt].add(res)
             carry = carry.replace(cs=carry.cs.replace(footholds=fh))
-        carry, flags = jax.lax.scan(replan_interval, carry, None, length=cc.replans_per_cycle)
+        carry, (flags, qpos) = jax.lax.scan(replan_interval, carry, None,
+                                            length=cc.replans_per_cycle)
         flags = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), flags)
         summary = _StepFlags(collision=flags.collision.any(), fallen=flags.fallen.any(),
                              nonfinite=flags.nonfinite.any(),
                              torque_ratio=flags.torque_ratio.max(axis=0))
         carry = carry.replace(last_bad=summary.collision | summary.fallen | summary.nonfinite)
-        return carry, (rs, feet, summary, was_reset)
+        return carry, (rs, feet, summary, was_reset, qpos)
 
     def skip_cycle(carry: _Carry, c):
         rs = robot_state(robot, carry.d)
         none = jnp.zeros((), bool)
+        qpos = (jnp.broadcast_to(carry.d.qpos, (cc.replans_per_cycle,) + carry.d.qpos.shape)
+                if config.record_qpos else None)
         return carry, (rs, ctrl.contact_points(params, rs),
                        _StepFlags(collision=none, fallen=none, nonfinite=none,
-                                  torque_ratio=jnp.zeros((4, 3))), none)
+                                  torque_ratio=jnp.zeros((4, 3))), none, qpos)
 
     def cycle(carry: _Carry, c):
         if num_transitions is None:
@@ -350,7 +358,8 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
     carry0 = _Carry(d=d0, cs=cs0, achieved=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     lifted=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     failed=jnp.zeros((), bool), targets=targets, last_bad=jnp.zeros((), bool))
-    carry, (states, feet, flags, was_reset) = jax.lax.scan(cycle, carry0, jnp.arange(t_total))
+    carry, (states, feet, flags, was_reset, qpos_trace) = jax.lax.scan(cycle, carry0,
+                                                                        jnp.arange(t_total))
     targets = carry.targets
     final_state = robot_state(robot, carry.d)
     states_all = jax.tree.map(lambda s, f: jnp.concatenate([s, f[None]], axis=0),
@@ -377,6 +386,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         peak_torque_ratio=clean(flags.torque_ratio[:n_tr]),
         reset=was_reset[:n_tr],
         active=jnp.arange(n_tr) < n_act,
+        qpos_trace=qpos_trace,
     )
 
 

@@ -748,6 +748,25 @@ def _report(out, csv_path, seed, terrain, r, compile_s, meta, picture: bool) -> 
                         "" if r.plan is None else json.dumps(np.asarray(r.plan).tolist())])
 
 
+def video(planner: Planner, terrain: terrain_lib.Terrain, footholds: np.ndarray,
+          path: str, fps: float = 25.0) -> str:
+    """Re-simulates a plan's verification (footholds [T, 4, 3], with the planner's target
+    adjustment) recording the robot's pose, and renders it to the GIF ``path``."""
+    from mjxplan import video as video_lib
+    vc = planner.verify_config
+    rec = dataclasses.replace(vc, rollout=dataclasses.replace(vc.rollout, record_qpos=True))
+    v = terrain_lib.verify(planner.robot, terrain, np.asarray(footholds)[None], rec,
+                           residual_fn=planner._residual)
+    trace = np.asarray(v.transitions.qpos_trace[0])               # [T + settle, R, nq]
+    cc = vc.rollout.controller
+    every = max(1, int(round(1.0 / (fps * cc.replan_steps * cc.physics_dt))))
+    frames = trace.reshape(-1, trace.shape[-1])[::every]
+    fps = 1.0 / (every * cc.replan_steps * cc.physics_dt)
+    backend = video_lib.write_gif(path, terrain_lib.to_json(terrain), frames, fps)
+    ok = "verified" if bool(np.asarray(v.success)[0]) else "NOT verified on replay"
+    return f"{path} ({len(frames)} frames at {fps:.0f} fps, MUJOCO_GL={backend}; plan {ok})"
+
+
 def parser():
     d = SearchConfig()
     p = cli.Parser(prog="python -m mjxplan.search",
@@ -772,6 +791,9 @@ def parser():
                         "batched call (default: 1 on a CPU, 128 on an accelerator)")
     p.add_argument("--out", default="search_out", help="directory for plans, pictures, CSV")
     p.add_argument("--no-picture", action="store_true", help="skip the top-down PNG")
+    p.add_argument("--video", metavar="FILE.gif",
+                   help="render the verified plan as a GIF (one environment only; MuJoCo's "
+                        "offscreen renderer, see mjxplan/video.py for the OpenGL needs)")
     return p
 
 
@@ -791,6 +813,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             ratio = terrain_lib.check_ratio(args.size_ratio)
             terrains = [(s, None) for s in parse_seeds(args.env_seed)]
+        if args.video and len(terrains) != 1:
+            raise ValueError("--video needs a single environment (one --env-seed or --terrain)")
+        if args.video and not args.video.lower().endswith(".gif"):
+            raise ValueError(f"--video writes a GIF; give a .gif file name, got {args.video!r}")
         config = SearchConfig(gait=args.gait, method=args.method, adjust=args.adjust,
                               alpha=args.alpha, beta=args.beta,
                               max_iterations=args.max_iterations,
@@ -822,8 +848,12 @@ def main(argv: list[str] | None = None) -> int:
             "adjust": args.adjust, "alpha": args.alpha, "beta": args.beta}
     found = []
 
+    video_of = [None]
+
     def report(seed, terrain, r, compile_s):
         found.append(r.success)
+        if r.success:
+            video_of[0] = r.footholds
         _report(out, csv_path, seed, terrain, r, compile_s, meta, not args.no_picture)
 
     batch = args.batch_envs or (1 if jax.default_backend() == "cpu" else 128)
@@ -847,6 +877,14 @@ def main(argv: list[str] | None = None) -> int:
               f"(compile apart: {planner.compile_seconds:.1f} s), {batch} environment(s) per "
               "batch")
     any_found = any(found)
+    if args.video and todo and video_of[0] is not None:
+        try:
+            print(f"video: {video(planner, todo[0][1], video_of[0], args.video)}")
+        except RuntimeError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    elif args.video:
+        print("video: no verified plan to render", file=sys.stderr)
     return 0 if any_found or not todo else 1
 
 
