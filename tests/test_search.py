@@ -162,6 +162,9 @@ def test_cli_bad_terrain_file_one_line_error(tmp_path, content, expect):
     (["--gait", "gallop"], "unknown gait"),
     (["--method", "magic"], "unknown method"),
     (["--size-ratio", "3"], "out of range"),
+    (["--env-seed", "0-1", "--video", "v.gif"], "single environment"),
+    (["--video", "v.mp4"], "GIF"),
+    (["--batch-envs", "0"], "--batch-envs"),
 ])
 def test_cli_bad_arguments_one_line_error(tmp_path, args, expect):
     r = _cli(*args, "--out", str(tmp_path), "--no-adjust")
