@@ -352,28 +352,39 @@ class Planner:
         if self._verify is not None:
             return 0.0
         t0 = time.perf_counter()
+        self._verify = self._compiled_verify(terrain, None)
+        return self._compile_scoring(t0)
+
+    def _compiled_verify(self, terrain: terrain_lib.Terrain, num_envs: int | None):
+        """AOT-compiled verification of ``max_candidates`` plans on ``terrain`` (``num_envs``
+        None) or of ``num_envs`` x ``max_candidates`` plans on as many terrains, as
+        ``fn(terrain(s), footholds [B, T, 4, 3], num_transitions)``."""
         cfg = self.config
-        fn = terrain_lib.verify_function(self.robot, self.verify_config, self._residual)
+        batched = num_envs is not None
+        fn = terrain_lib.verify_function(self.robot, self.verify_config, self._residual,
+                                         batched_terrain=batched)
         params = ctrl.default_params(self.robot)
-        plans = jnp.zeros((cfg.max_candidates, cfg.max_transitions, 4, 3), jnp.float32)
-        n = jnp.zeros((), jnp.int32)
-        compiled = fn.lower(params, terrain, plans, n).compile()
-        self._verify = lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
-                                                jnp.asarray(n, jnp.int32))
-        self._compile_scoring()
+        b = cfg.max_candidates * (num_envs or 1)
+        if batched:
+            terrain = jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[None], b, axis=0),
+                                   terrain)
+        plans = jnp.zeros((b, cfg.max_transitions, 4, 3), jnp.float32)
+        compiled = fn.lower(params, terrain, plans, jnp.zeros((), jnp.int32)).compile()
+        return lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
+                                        jnp.asarray(n, jnp.int32))
+
+    def _compile_scoring(self, t0: float) -> float:
+        """Compiles the learned scoring for the usual successor-batch sizes (once), adds the
+        seconds since ``t0`` to ``compile_seconds`` and returns them."""
+        if self._score is not None and not self._score_ready:
+            st, pos = jnp.zeros(22), jnp.zeros(3)
+            for m in (16, 32, 64, 128, 256, 512, 1024):
+                self._score(self.classifier, self.predictor, st, pos, jnp.zeros(()),
+                            jnp.zeros((4, 3)), jnp.zeros((m, 4, 3)))
+            self._score_ready = True
         dt = time.perf_counter() - t0
         self.compile_seconds += dt
         return dt
-
-    def _compile_scoring(self) -> None:
-        """Compiles the learned scoring for the usual successor-batch sizes (once)."""
-        if self._score is None or self._score_ready:
-            return
-        st, pos = jnp.zeros(22), jnp.zeros(3)
-        for m in (16, 32, 64, 128, 256, 512, 1024):
-            self._score(self.classifier, self.predictor, st, pos, jnp.zeros(()),
-                        jnp.zeros((4, 3)), jnp.zeros((m, 4, 3)))
-        self._score_ready = True
 
     # -- learned scoring --------------------------------------------------------------------
     def _bucket(self, m: int) -> int:
@@ -466,21 +477,9 @@ class Planner:
         if self._many_envs == num_envs:
             return 0.0
         t0 = time.perf_counter()
-        cfg = self.config
-        fn = terrain_lib.verify_function(self.robot, self.verify_config, self._residual,
-                                         batched_terrain=True)
-        params = ctrl.default_params(self.robot)
-        b = num_envs * cfg.max_candidates
-        tb = jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[None], b, axis=0), terrain)
-        plans = jnp.zeros((b, cfg.max_transitions, 4, 3), jnp.float32)
-        compiled = fn.lower(params, tb, plans, jnp.zeros((), jnp.int32)).compile()
-        self._verify_many = lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
-                                                     jnp.asarray(n, jnp.int32))
+        self._verify_many = self._compiled_verify(terrain, num_envs)
         self._many_envs = num_envs
-        self._compile_scoring()
-        dt = time.perf_counter() - t0
-        self.compile_seconds += dt
-        return dt
+        return self._compile_scoring(t0)
 
     def _search_steps(self, terrain: terrain_lib.Terrain):
         """The search as a generator: yields verification requests (footholds [K, T, 4, 3],
@@ -505,7 +504,9 @@ class Planner:
         nodes = [_Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)]
 
         def evaluate(node):
-            """Successors of a node: stones [M, 4], h [M], and predicted states (dyn)."""
+            """Successors of a node: stones [M, 4], h [M], and predicted states (dyn), best
+            first: the goal state, then by decreasing h (selection and simulation take the
+            first)."""
             succ = successors(neighbours, centers, np.asarray(node.stones), self.nominal_xy, cfg)
             if len(succ) == 0:
                 return succ, np.zeros(0), None
@@ -519,17 +520,16 @@ class Planner:
                     keep = p >= cfg.t_feasible
                     succ, h = succ[keep], h[keep]
                     scored = {k: v[keep] for k, v in scored.items()}
+            order = np.lexsort((-h, ~np.all(succ == goal_idx, axis=-1)))     # stable
+            succ, h = succ[order], h[order]
+            if scored is not None:
+                scored = {k: v[order] for k, v in scored.items()}
             return succ, h, scored
 
         def expand(i):
             node = nodes[i]
             succ, h, scored = evaluate(node)
             node.children = []
-            if len(succ):                         # the goal first, then by h
-                order = np.lexsort((-h, ~np.all(succ == goal_idx, axis=-1)))
-                succ, h = succ[order], h[order]
-                if scored is not None:
-                    scored = {key: v[order] for key, v in scored.items()}
             for k in range(len(succ)):
                 child = _Node(stones=tuple(int(x) for x in succ[k]), parent=i,
                               h=float(h[k]))
@@ -596,8 +596,8 @@ class Planner:
                     nodes[i].dead = True
                     break
                 fresh = [c for c in kids if nodes[c].visits == 0]
-                if fresh:
-                    i = max(fresh, key=lambda c: (nodes[c].stones == goal, nodes[c].h))
+                if fresh:                         # children are stored best first
+                    i = fresh[0]
                     break
                 ln = math.log(max(nodes[i].visits, 1))
                 i = max(kids, key=lambda c: nodes[c].value / nodes[c].visits
@@ -620,18 +620,16 @@ class Planner:
                     kids = [nodes[c] for c in node.children if not nodes[c].dead]
                     if not kids:
                         break
-                    best = max(kids, key=lambda n: (n.stones == goal, n.h))
+                    best = kids[0]
                 else:
                     succ, h, scored = evaluate(sim)
                     if len(succ) == 0:
                         break
-                    at_goal = np.all(succ == goal_idx, axis=-1)
-                    k = int(np.argmax(at_goal)) if at_goal.any() else int(np.argmax(h))
-                    best = _Node(stones=tuple(int(x) for x in succ[k]), parent=-1,
-                                 h=float(h[k]))
+                    best = _Node(stones=tuple(int(x) for x in succ[0]), parent=-1,
+                                 h=float(h[0]))
                     if scored is not None:
-                        best.state, best.pos = scored["next_state"][k], scored["next_pos"][k]
-                        best.yaw = float(scored["next_yaw"][k])
+                        best.state, best.pos = scored["next_state"][0], scored["next_pos"][0]
+                        best.yaw = float(scored["next_yaw"][0])
                     else:
                         best.state, best.pos, best.yaw = sim.state, sim.pos, sim.yaw
                 hstar = best.h
@@ -846,14 +844,10 @@ def main(argv: list[str] | None = None) -> int:
         todo.append((seed, terrain if terrain is not None else terrain_lib.from_seed(seed, ratio)))
     meta = {"gait": args.gait, "size_ratio": args.size_ratio, "method": args.method,
             "adjust": args.adjust, "alpha": args.alpha, "beta": args.beta}
-    found = []
-
-    video_of = [None]
+    results: list[SearchResult] = []
 
     def report(seed, terrain, r, compile_s):
-        found.append(r.success)
-        if r.success:
-            video_of[0] = r.footholds
+        results.append(r)
         _report(out, csv_path, seed, terrain, r, compile_s, meta, not args.no_picture)
 
     batch = args.batch_envs or (1 if jax.default_backend() == "cpu" else 128)
@@ -873,13 +867,14 @@ def main(argv: list[str] | None = None) -> int:
                 chunk[i][0], chunk[i][1], r, compile_s if i == 0 else 0.0))
     if len(todo) > 1:
         total = time.perf_counter() - t_start - planner.compile_seconds
-        print(f"{sum(found)} / {len(todo)} plans found; {total:.1f} s in total "
+        print(f"{sum(r.success for r in results)} / {len(todo)} plans found; {total:.1f} s "
+              "in total "
               f"(compile apart: {planner.compile_seconds:.1f} s), {batch} environment(s) per "
               "batch")
-    any_found = any(found)
-    if args.video and todo and video_of[0] is not None:
+    any_found = any(r.success for r in results)
+    if args.video and any_found:                    # one environment (checked above)
         try:
-            print(f"video: {video(planner, todo[0][1], video_of[0], args.video)}")
+            print(f"video: {video(planner, todo[0][1], results[0].footholds, args.video)}")
         except RuntimeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
