@@ -34,6 +34,7 @@ Shape legend: ``S`` stones, ``M`` successors, ``T`` transitions, ``4`` feet.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import math
 import time
@@ -312,6 +313,16 @@ class SearchResult:
     verification: Any = None
 
 
+@dataclasses.dataclass
+class _Compiled:
+    """A planner's compiled functions (mutable; ``Planner.variant`` copies share it)."""
+    verify: Any = None              # fn(terrain, footholds [K, T, 4, 3], n) -> Verification
+    verify_many: Any = None         # the same over many_envs terrains x K plans
+    many_envs: int = 0
+    score_ready: bool = False
+    seconds: float = 0.0
+
+
 class Planner:
     """Holds the compiled pieces shared across searches (networks, scoring, verification)."""
 
@@ -336,23 +347,49 @@ class Planner:
         self.verify_config = terrain_lib.default_verify_config(config.gait)
         residual = networks.adjustment_fn(predictor) if config.adjust else None
         self._residual = residual
-        self._verify = None
-        self._verify_many = None
-        self._many_envs = 0
-        self._score_ready = False
-        self.compile_seconds = 0.0
+        self._compiled = _Compiled()        # shared with variant() copies
         self._score = None
         if classifier is not None:
             kin, radius = self.robot.kin, self.robot.foot_radius
             self._score = jax.jit(lambda c, p, *a: score_successors(c, p, kin, radius, *a))
 
+    @property
+    def compile_seconds(self) -> float:
+        """Seconds spent compiling so far (by this planner and its variants)."""
+        return self._compiled.seconds
+
+    #: SearchConfig fields that only steer the Python search loop: ``variant`` may change
+    #: them and keep the compiled verification and scoring.
+    SEARCH_ONLY_FIELDS = ("method", "alpha", "beta", "max_iterations", "ucb_c", "n_sim",
+                          "t_feasible", "reach_factor", "stance_tolerance", "min_width",
+                          "min_length", "max_centroid_step", "iterations_per_round")
+
+    def variant(self, **changes) -> "Planner":
+        """A planner with some search settings changed (``SEARCH_ONLY_FIELDS``: method, alpha,
+        beta, limits, budget) that shares this one's networks and compiled functions, so a
+        sweep over methods and heuristic weights compiles once per gait and adjustment."""
+        bad = sorted(set(changes) - set(self.SEARCH_ONLY_FIELDS))
+        if bad:
+            raise ValueError(f"variant() cannot change {', '.join(bad)} (they change the "
+                             "compiled functions); make a new Planner")
+        config = dataclasses.replace(self.config, **changes)
+        if config.method not in METHODS:
+            raise ValueError(f"unknown method {config.method!r}; expected one of "
+                             f"{', '.join(METHODS)}")
+        if config.method == "dyn" and self.classifier is None:
+            raise ValueError("variant(method='dyn') needs a planner built with networks")
+        other = copy.copy(self)
+        other.config = config
+        other.reach = config.reach_factor * straight_leg_reach(self.robot)
+        return other
+
     def compile(self, terrain: terrain_lib.Terrain) -> float:
         """Compiles the batched verification for this planner's shapes (``max_candidates``
         plans of ``max_transitions``, one terrain); returns the seconds (0 when done)."""
-        if self._verify is not None:
+        if self._compiled.verify is not None:
             return 0.0
         t0 = time.perf_counter()
-        self._verify = self._compiled_verify(terrain, None)
+        self._compiled.verify = self._compiled_verify(terrain, None)
         return self._compile_scoring(t0)
 
     def _compiled_verify(self, terrain: terrain_lib.Terrain, num_envs: int | None):
@@ -376,14 +413,15 @@ class Planner:
     def _compile_scoring(self, t0: float) -> float:
         """Compiles the learned scoring for the usual successor-batch sizes (once), adds the
         seconds since ``t0`` to ``compile_seconds`` and returns them."""
-        if self._score is not None and not self._score_ready:
+        c = self._compiled
+        if self._score is not None and not c.score_ready:
             st, pos = jnp.zeros(22), jnp.zeros(3)
             for m in (16, 32, 64, 128, 256, 512, 1024):
                 self._score(self.classifier, self.predictor, st, pos, jnp.zeros(()),
                             jnp.zeros((4, 3)), jnp.zeros((m, 4, 3)))
-            self._score_ready = True
+            c.score_ready = True
         dt = time.perf_counter() - t0
-        self.compile_seconds += dt
+        c.seconds += dt
         return dt
 
     # -- learned scoring --------------------------------------------------------------------
@@ -417,7 +455,7 @@ class Planner:
         try:
             request = next(steps)
             while True:
-                request = steps.send(self._verify(terrain, *request))
+                request = steps.send(self._compiled.verify(terrain, *request))
         except StopIteration as stop:
             result = stop.value
         result.wall_seconds = time.perf_counter() - t0 - compile_s
@@ -434,7 +472,8 @@ class Planner:
         in (compilation apart).
         """
         results: list[SearchResult | None] = [None] * len(terrains)
-        if self._many_envs < len(terrains):
+        c = self._compiled
+        if c.many_envs < len(terrains):
             self.compile_many(terrains[0], len(terrains))
         k = self.config.max_candidates
         live = {}
@@ -458,13 +497,13 @@ class Planner:
             if not requests:
                 break
             order = list(requests)
-            fill = [order[j % len(order)] for j in range(self._many_envs)]
+            fill = [order[j % len(order)] for j in range(c.many_envs)]
             plans = np.concatenate([requests[i][0] for i in fill])          # [E * K, T, 4, 3]
             tb = jax.tree.map(lambda *x: np.repeat(np.stack(x), k, axis=0),
                               *[terrains[i] for i in fill])
             n = max(requests[i][1] for i in order)
             t0 = time.perf_counter()
-            v = jax.tree.map(np.asarray, self._verify_many(tb, plans, n))
+            v = jax.tree.map(np.asarray, c.verify_many(tb, plans, n))
             dt = time.perf_counter() - t0
             for slot, i in enumerate(order):
                 own[i] += dt
@@ -474,11 +513,12 @@ class Planner:
     def compile_many(self, terrain: terrain_lib.Terrain, num_envs: int) -> float:
         """Compiles the verification of ``num_envs`` terrains x ``max_candidates`` plans
         (``search_many`` of up to ``num_envs`` terrains); returns the seconds (0 when done)."""
-        if self._many_envs == num_envs:
+        c = self._compiled
+        if c.many_envs == num_envs:
             return 0.0
         t0 = time.perf_counter()
-        self._verify_many = self._compiled_verify(terrain, num_envs)
-        self._many_envs = num_envs
+        c.verify_many = self._compiled_verify(terrain, num_envs)
+        c.many_envs = num_envs
         return self._compile_scoring(t0)
 
     def _search_steps(self, terrain: terrain_lib.Terrain):

@@ -2,6 +2,8 @@
 
 - ``envelope_png``: per gait, heatmaps of transition success rate (%) and mean contact error
   (cm) over a grid of forward x lateral step lengths.
+- ``sweep_png``: search metrics against stone side, one panel per metric, a line per method
+  and gait (the stone-size experiment).
 - ``rollout_topdown_png``: a top-down view of one rollout (``rollout.Transitions``): start
   feet, plan targets, achieved contacts, the base path and the failed transitions.
 
@@ -282,4 +284,41 @@ def terrain_png(path: str | os.PathLike, terrain: Any, plan: np.ndarray | None =
     verdict = "" if success is None else (" - verified" if success else " - rejected")
     ax.set_title(title + verdict, color={None: "black", True: "tab:green",
                                          False: "tab:red"}[success])
+    return _save(fig, path)
+
+
+_METHOD_COLOURS = {"kin": "tab:gray", "kin+adjust": "tab:orange", "dyn": "tab:blue",
+                   "dyn+adjust": "tab:green"}
+
+
+def sweep_png(path: str | os.PathLike, curves: Mapping[tuple[str, str], Mapping[str, Any]],
+              metrics: Mapping[str, str], reference: Mapping[str, Mapping[str, Any]] | None = None,
+              title: str = "") -> Path:
+    """Search metrics against stone side: one panel per metric, a line per (gait, method).
+
+    Args:
+      curves: (gait, method) -> {"side_cm": [N], metric: [N] for each metric}; the method picks
+        the colour ("kin", "kin+adjust", "dyn", "dyn+adjust"), the gait the line style (jump
+        solid, trot dashed).
+      metrics: metric key -> axis label, in panel order.
+      reference: label -> {"side_cm": [M], metric: [M]}, drawn as black markers (for example
+        published numbers).
+    """
+    fig = _new_figure((3.3 * len(metrics), 3.4))
+    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    styles = {"jump": "-", "trot": "--"}
+    for ax, (key, label) in zip(axes, metrics.items()):
+        for (gait, method), c in curves.items():
+            ax.plot(c["side_cm"], c[key], styles.get(gait, ":"), marker="o", ms=3,
+                    color=_METHOD_COLOURS.get(method, "black"), label=f"{gait} {method}")
+        for k, (name, ref) in enumerate((reference or {}).items()):
+            if key in ref:
+                ax.plot(ref["side_cm"], ref[key], "k" + "*^sv"[k % 4], ms=8, ls="none",
+                        label=name)
+        ax.set_xlabel("stone side (cm)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[-1].legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=7, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
     return _save(fig, path)

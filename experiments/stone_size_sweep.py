@@ -1,0 +1,113 @@
+"""The paper's Figure (search performance against stone size): stone size ratios x methods
+{kin, kin+adjust, dyn, dyn+adjust} x gaits x seeds, alpha = beta = 0.
+
+    python -m experiments.stone_size_sweep                    # the full sweep, resumable
+    python -m experiments.stone_size_sweep --plot-only        # figure and table from the CSV
+
+Writes ``OUT/stone_size_sweep.csv`` (one row per search; a rerun skips the rows present),
+``OUT/stone_size_sweep_runs.csv`` (process time per cell and machine),
+``OUT/stone_size_sweep.png`` (success rate, verification rollouts, search time and contact
+error against stone side, both gaits) and ``OUT/stone_size_sweep.md`` (the table). Rollouts,
+time and contact error are means over the successful searches (``experiments.sweep``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from experiments import sweep
+from mjxplan import cli, gait as gait_lib, search as search_lib, terrain as terrain_lib
+
+RATIOS = "0.70,0.65,0.60,0.55,0.50"
+METRICS = {"success_pct": "success rate (%)", "rollouts": "verification rollouts",
+           "seconds": "search time (s)", "contact_error_cm": "contact error (cm)"}
+
+
+def parser() -> cli.Parser:
+    p = cli.Parser(prog="python -m experiments.stone_size_sweep",
+                   description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", default="0-99", help="environment seeds (default %(default)s)")
+    p.add_argument("--ratios", default=RATIOS, help="stone size ratios (default %(default)s)")
+    p.add_argument("--methods", default=",".join(sweep.METHODS),
+                   help="comma-separated subset of %(default)s")
+    p.add_argument("--gaits", default="jump,trot")
+    p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
+                   help="seeds searched in lock step (default: 1 on a CPU, 128 on an "
+                        "accelerator)")
+    p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
+                   default=search_lib.SearchConfig().max_iterations)
+    p.add_argument("--out", default="experiments/results", help="directory of the results")
+    p.add_argument("--plot-only", action="store_true", help="only redraw figure and table")
+    return p
+
+
+def cells(gaits, ratios, methods) -> list[sweep.Cell]:
+    """Ordered so that a partial sweep already covers every method on the smallest stones."""
+    return [sweep.Cell(g, r, m) for r in sorted(ratios) for g in gaits for m in methods]
+
+
+def report(csv_path: Path, seeds: set[int], out: Path) -> str:
+    """Writes the figure and the markdown table; returns the table."""
+    rows = sweep.read_rows(csv_path)
+    stats = sweep.summarize([r for r in rows if r["alpha"] == "0" and r["beta"] == "0"], seeds)
+    side = {r["size_ratio"]: float(r["stone_side_cm"]) for r in rows}
+    lines = ["| gait | method | stone side cm | searches | success % | verification rollouts "
+             "| search s | iterations | contact error cm |", "|" + "---|" * 9]
+    curves: dict[tuple[str, str], dict[str, list]] = {}
+    for (g, ratio, m, _, _), s in sorted(stats.items(), key=lambda kv: (
+            kv[0][0], list(sweep.METHODS).index(kv[0][2]), -float(kv[0][1]))):
+        lines.append(f"| {g} | {m} | {side[ratio]:.1f} | {s.searches} | {s.success_pct:.0f} | "
+                     f"{s.rollouts:.2f} | {s.seconds:.2f} | {s.iterations:.0f} | "
+                     f"{s.contact_error_cm:.2f} |")
+        c = curves.setdefault((g, m), {"side_cm": [], **{k: [] for k in METRICS}})
+        c["side_cm"].append(side[ratio])
+        for k in METRICS:
+            c[k].append(getattr(s, k))
+    seconds, machines = sweep.sweep_seconds(csv_path)
+    text = "\n".join(lines) + (f"\n\nSweep process time {seconds / 60:.1f} min in total "
+                               f"({'; '.join(machines)}).\n")
+    (out / "stone_size_sweep.md").write_text(text)
+    paper = {f"paper {g} dyn+adjust (Table 2)": dict(
+        side_cm=[7.0], **dict(zip(("success_pct", "rollouts", "seconds", "iterations",
+                                   "contact_error_cm"), ([v] for v in sweep.PAPER_TABLE2[
+                                       (g, 0.0, 0.0)])))) for g in ("jump", "trot")}
+    try:
+        from mjxplan import viz
+        viz.sweep_png(out / "stone_size_sweep.png", curves, METRICS, paper,
+                      title="search against stone size (alpha = beta = 0); solid jump, "
+                            "dashed trot")
+    except ImportError as e:
+        print(f"no figure: {e}", file=sys.stderr)
+    return text
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        seeds = search_lib.parse_seeds(args.seeds)
+        ratios = [terrain_lib.check_ratio(r) for r in sweep.parse_floats(args.ratios, "--ratios")]
+        gaits = [g for g in args.gaits.split(",") if g]
+        for g in gaits:
+            gait_lib.get(g)
+        methods = [m for m in args.methods.split(",") if m]
+        bad = [m for m in methods if m not in sweep.METHODS]
+        if bad:
+            raise ValueError(f"unknown method {bad[0]!r}; expected {', '.join(sweep.METHODS)}")
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "stone_size_sweep.csv"
+    if not args.plot_only:
+        cli.enable_compilation_cache()
+        n = sweep.run(cells(gaits, ratios, methods), seeds, csv_path, args.batch_envs,
+                      args.max_iterations)
+        print(f"{n} searches run; results in {csv_path}")
+    print(report(csv_path, set(seeds), out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
