@@ -6,12 +6,15 @@
 #           the networks trained on them (results.tar.gz: ck/GAIT/...)
 #   throughput  controller throughput (jump, batch 16384)
 #   verify  batched verification cost (64 plans vs 1)
+#   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics, resumed from the
+#           committed CSVs in experiments/results (results.tar.gz: exp/)
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), then
 #           seeds 0-49 of the other variants of issue 7
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
-R=/tmp/res; mkdir -p $R
+R=/tmp/res; mkdir -p $R/exp
+cp experiments/results/*.csv $R/exp/ 2>/dev/null
 pack() { tar czf $OUT/results.tar.gz -C $R .; }
 nvidia-smi -L | tee $R/gpu.txt
 for phase in "$@"; do
@@ -25,10 +28,16 @@ data)
     pack
   done ;;
 throughput)
-  timeout 330 python3 -m benchmarks.controller --sections throughput --throughput-transitions 10 \
+  timeout ${THROUGHPUT_S:-200} python3 -m benchmarks.controller --sections throughput --throughput-transitions 10 \
     --batch 16384 --throughput-gaits jump > $R/throughput.txt 2>&1; pack ;;
 verify)
-  timeout 200 python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
+  timeout ${VERIFY_S:-150} python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
+sweep)
+  timeout ${SWEEP_S:-560} python3 -m experiments.stone_size_sweep --out $R/exp > $R/sweep.txt 2>&1
+  pack ;;
+heuristics)
+  timeout ${HEUR_S:-560} python3 -m experiments.heuristics --out $R/exp > $R/heuristics.txt 2>&1
+  pack ;;
 search)
   B="python3 -m benchmarks.search --out /tmp/sb"
   timeout 240 $B --seeds 0-99 --variants jump:0.5:dyn:adjust:0.2:0.4 > $R/search_0-99.txt 2>&1
