@@ -4,6 +4,7 @@
 # benchmark rows go to $OUT/BENCHMARKS.md.
 #   data    the paper-sized datasets (143 000 transitions per gait, benchmarks.collect rows) and
 #           the networks trained on them (results.tar.gz: ck/GAIT/...)
+#   predictor  level-field datasets (--height 0) and predictors trained on them (pck/GAIT)
 #   throughput  controller throughput (jump, batch 16384)
 #   verify  batched verification cost (64 plans vs 1)
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics, resumed from the
@@ -25,6 +26,16 @@ data)
       --plan-length 9 --seed 0 --out /tmp/data/$g > $R/collect_$g.txt 2>&1
     timeout 140 python3 -m mjxplan.train --data /tmp/data/$g --out $R/ck/$g \
       > $R/train_$g.txt 2>$R/train_log_$g.txt
+    pack
+  done ;;
+predictor)
+  # predictor data on a level field (--height 0: commanded heights are then achieved, as on
+  # stones), predictors only
+  for g in jump trot; do
+    timeout 120 python3 -m mjxplan.collect --gait $g --transitions 131072 --num-envs 16384 \
+      --plan-length 8 --seed 5 --height 0 --no-progress --out /tmp/pdata/$g > $R/pcollect_$g.txt 2>&1
+    timeout 120 python3 -m mjxplan.train --data /tmp/pdata/$g --out $R/pck/$g \
+      --networks predictor > $R/ptrain_$g.txt 2>$R/ptrain_log_$g.txt
     pack
   done ;;
 throughput)
