@@ -135,6 +135,11 @@ def test_training_writes_checkpoints_and_metrics(trained):
     nxt, res = jax.jit(jax.vmap(networks.predict_transition, in_axes=(None, 0, 0, 0)))(
         pred, state, feet, targets)
     assert nxt.shape == (5, 22) and res.shape == (5, 4, 3)
+    # The predictor sees contacts on one plane (the current feet's mean height): per-foot
+    # height differences (stones) do not change its output.
+    bumpy = targets.at[:, :, 2].add(jnp.asarray([0.03, -0.02, 0.01, 0.0]))
+    _, res_bumpy = networks.predict_transition(pred, state, feet, bumpy)
+    assert jnp.allclose(res_bumpy, networks.predict_transition(pred, state, feet, targets)[1])
 
 
 def test_checkpoint_errors_are_one_line(trained, tmp_path):
