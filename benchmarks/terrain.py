@@ -4,12 +4,16 @@
     python -m benchmarks.terrain                                   # everything, CPU-sized
     python -m benchmarks.terrain --sections physics --batches 64 512
     python -m benchmarks.terrain --sections verify                 # on a GPU: 1 vs 64 plans
+    python -m benchmarks.terrain --sections adjustment --plans docs/search/cpu_seeds0-49_*.csv
 
 Sections (each appends its table to BENCHMARKS.md):
 - physics: physics steps/s of a joint-PD stand on flat ground and on stones (each robot its own
   generated terrain, standing on the start stones), same batch and run; the ratio.
 - verify: wall time of one ``verify`` call for 1 plan and for 64 plans (straight plans, jump),
   compile apart; the ratio.
+- adjustment: the plans of search result CSVs (``--plans``, the search CLI's results.csv
+  format) verified on their terrains without and with the learned target adjustment, same
+  plans, one run: success and contact error over each plan's own transitions.
 - reference: per gait and stone ratio, the share of seeds (among ``--seeds``) with a
   straight-ahead plan (``terrain.straight_plan``) on which ``verify`` accepts it.
 """
@@ -124,6 +128,48 @@ def reference(n_seeds: int) -> None:
                               "steps one column (0.18 m) per transition."))
 
 
+def adjustment(csv_paths: list[str], checkpoints: str | None) -> None:
+    import csv
+    import json
+    from pathlib import Path
+
+    from mjxplan import networks
+    from mjxplan import search as search_lib
+    stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
+    rows = []
+    for path in csv_paths:
+        with open(path) as f:
+            found = [r for r in csv.DictReader(f) if r["success"] == "1"]
+        if not found:
+            continue
+        gait, ratio = found[0]["gait"], float(found[0]["size_ratio"])
+        plans = [np.asarray(json.loads(r["plan"])) for r in found]
+        length = max(len(p) for p in plans)
+        terrains = [terrain_lib.from_seed(int(r["env_seed"]), ratio) for r in found]
+        tb = jax.tree.map(lambda *x: np.stack(x), *terrains)
+        feet = np.stack([np.asarray(t.centers)[search_lib._pad(p, length)]
+                         for t, p in zip(terrains, plans)])                 # [B, T, 4, 3]
+        own = np.arange(length)[None] < np.asarray([len(p) for p in plans])[:, None]
+        model = networks.load(Path(checkpoints) / gait / "predictor" if checkpoints
+                              else networks.default_checkpoint(gait, "predictor"), "predictor")
+        cfg = terrain_lib.default_verify_config(gait)
+        for name, fn in (("off", None), ("on", networks.adjustment_fn(model))):
+            v = jax.tree.map(np.asarray, terrain_lib.verify(stones, tb, feet, cfg,
+                                                              residual_fn=fn))
+            err = 100 * v.transitions.contact_error.mean(-1)[own]          # per transition
+            rows.append([gait, f"{ratio:g}", name, len(found), f"{100 * v.success.mean():.0f}",
+                         f"{err.mean():.3f}", f"{np.median(err):.3f}",
+                         f"{np.percentile(err, 95):.3f}"])
+            print(rows[-1], flush=True)
+    print(common.append("Learned target adjustment on stepping stones (search plans, off vs on)",
+                        ["gait", "ratio", "adjustment", "plans", "accepted %",
+                         "contact err mean cm", "median cm", "p95 cm"], rows,
+                        notes="Plans: the found plans of " + ", ".join(csv_paths) + "; each "
+                              "verified on its own terrain; error over each plan's own "
+                              "transitions; predictor checkpoints: "
+                              + (checkpoints or "shipped (assets/checkpoints)") + "."))
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sections", default="physics,verify,reference")
@@ -131,6 +177,12 @@ def main(argv=None) -> None:
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--verify-sizes", type=int, nargs="+", default=[1, 64])
     p.add_argument("--seeds", type=int, default=400)
+    p.add_argument("--plans", nargs="+", default=[
+        "docs/search/cpu_seeds0-49_jump_0.5_dyn_adjust_0.2_0.4.csv",
+        "docs/search/cpu_seeds0-49_trot_0.5_dyn_adjust_0.2_0.4.csv"],
+        help="adjustment section: search result CSVs whose found plans are verified")
+    p.add_argument("--checkpoints", help="adjustment section: directory with GAIT/predictor "
+                                         "checkpoints (default: the shipped ones)")
     args = p.parse_args(argv)
     sections = args.sections.split(",")
     if "physics" in sections:
@@ -139,6 +191,8 @@ def main(argv=None) -> None:
         verify_cost("jump", args.verify_sizes)
     if "reference" in sections:
         reference(args.seeds)
+    if "adjustment" in sections:
+        adjustment(args.plans, args.checkpoints)
 
 
 if __name__ == "__main__":
