@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import time
 
 import jax
@@ -185,8 +186,11 @@ def throughput(go2, batch: int, gait: str, transitions: int) -> None:
                               f"{cfg.controller.mpc.iterations} {cfg.controller.mpc.solver.upper()} iterations."))
 
 
-def adjustment(go2, n_plans: int, n_transitions: int, seed: int, checkpoints: str | None) -> None:
-    """Contact error with and without the learned target adjustment, same plans, one run."""
+def adjustment(go2, n_plans: int, n_transitions: int, seed: int, checkpoints: str | None,
+               heights: list[float]) -> None:
+    """Contact error with and without the learned target adjustment, same plans, one run;
+    once per largest target height in ``heights`` (0.02: the accuracy table's plans; 0: level
+    targets, which the ground under them meets, as on stones)."""
     from pathlib import Path
 
     from mjxplan import networks
@@ -195,21 +199,25 @@ def adjustment(go2, n_plans: int, n_transitions: int, seed: int, checkpoints: st
         cfg = _config(gait)
         params = ctrl.default_params(go2)
         feet = rollout.start_feet(go2, params)
-        plans = rollout.random_plans(jax.random.key(seed), feet, n_plans, n_transitions)
         path = (Path(checkpoints) / gait / "predictor" if checkpoints
                 else networks.default_checkpoint(gait, "predictor"))
         model = networks.load(path, "predictor")
-        for name, fn in (("off", None), ("on", networks.adjustment_fn(model))):
+        for height, (name, fn) in itertools.product(
+                heights, (("off", None), ("on", networks.adjustment_fn(model)))):
+            plans = rollout.random_plans(jax.random.key(seed), feet, n_plans, n_transitions,
+                                         height=height)
             run = jax.jit(jax.vmap(lambda p, prm: rollout.rollout(go2, cfg, prm, p,
                                                                   residual_fn=fn)))
             tr = jax.block_until_ready(run(plans, _tile(params, n_plans)))
             s = _summarize(tr)
-            rows.append([gait, name, n_plans, f"{100 * s['transition_success']:.1f}",
+            rows.append([gait, f"{100 * height:g}", name, n_plans,
+                         f"{100 * s['transition_success']:.1f}",
                          f"{s['err_mean']:.2f}", f"{s['err_median']:.2f}", f"{s['err_p95']:.2f}"])
             print(rows[-1], flush=True)
     print(common.append(
         "Learned target adjustment on flat ground (same random plans, off vs on)",
-        ["gait", "adjustment", "plans", "transition success %", "contact err mean cm",
+        ["gait", "target heights +- cm", "adjustment", "plans", "transition success %",
+         "contact err mean cm",
          "median cm", "p95 cm"], rows,
         notes=f"Plans as in the accuracy table ({n_transitions} transitions, seed {seed}); "
               "predictor checkpoints: " + (checkpoints or "shipped (assets/checkpoints)") +
@@ -244,6 +252,8 @@ def main(argv=None) -> None:
     p.add_argument("--throughput-transitions", type=int, default=10,
                    help="transitions per plan in the throughput section (plus one settle cycle)")
     p.add_argument("--replan-steps", type=int, help="override the gaits' MPC re-plan interval")
+    p.add_argument("--adjust-heights", type=float, nargs="+", default=[0.02],
+                   help="adjustment section: largest target heights of the plans (m)")
     p.add_argument("--checkpoints", help="adjustment section: directory with GAIT/predictor "
                                          "checkpoints (default: the shipped ones)")
     p.add_argument("--gaits", default="jump,trot", help="gaits of the accuracy and "
@@ -264,7 +274,8 @@ def main(argv=None) -> None:
     if "pictures" in sections:
         pictures(go2, args.seed, args.pictures_dir)
     if "adjustment" in sections:
-        adjustment(go2, args.plans, args.transitions, args.seed, args.checkpoints)
+        adjustment(go2, args.plans, args.transitions, args.seed, args.checkpoints,
+                   args.adjust_heights)
     if "throughput" in sections:
         for gait in args.throughput_gaits.split(","):
             for b in args.batch:
