@@ -140,12 +140,12 @@ def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
       next state [..., 22] (in the base frame before the transition) and residual
       [..., 4, 3] (achieved - commanded, base-frame axes).
 
-    The predictor learns from flat ground, where every current and achieved contact lies on
-    one plane, so its inputs are put on one plane here: every contact's height becomes the
-    mean height of the current feet. Fed the stones' real height differences (up to 4 cm,
-    never seen in training) its residuals hardly correlated with the controller's (measured on
-    the verified plans of seeds 0-3, ratio 0.50, jump: correlation 0.3 as given, 0.6-0.8 on
-    the plane).
+    The predictor learns on a level field (``collect`` with ``--height 0``), where every
+    current and target contact lies on one plane, so its inputs are put on one plane here:
+    every contact's height becomes the mean height of the current feet. Fed the stones' real
+    height differences (up to 4 cm, never seen in training) its residuals hardly correlated
+    with the controller's (measured on the verified plans of seeds 0-3, ratio 0.50, jump:
+    correlation 0.3 as given, 0.6-0.8 on the plane).
     """
     plane = jnp.mean(feet[..., 2], axis=-1, keepdims=True)                  # [..., 1]
     feet, contacts = feet.at[..., 2].set(plane), contacts.at[..., 2].set(plane)
