@@ -76,7 +76,7 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
-        seeds = search_lib.parse_seeds(args.seeds)
+        seeds = search_lib.parse_seeds(args.seeds, "--seeds")
         ratio = terrain_lib.check_ratio(args.ratio)
         alphas = sweep.parse_floats(args.alphas, "--alphas")
         betas = sweep.parse_floats(args.betas, "--betas")

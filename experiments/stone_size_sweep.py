@@ -85,7 +85,7 @@ def report(csv_path: Path, seeds: set[int], out: Path) -> str:
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
-        seeds = search_lib.parse_seeds(args.seeds)
+        seeds = search_lib.parse_seeds(args.seeds, "--seeds")
         ratios = [terrain_lib.check_ratio(r) for r in sweep.parse_floats(args.ratios, "--ratios")]
         gaits = [g for g in args.gaits.split(",") if g]
         for g in gaits:

@@ -713,8 +713,9 @@ CSV_FIELDS = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "be
               "contact_error_cm", "plan")
 
 
-def parse_seeds(text: str) -> list[int]:
-    """"7" -> [7]; "0-99" -> [0, ..., 99]; "1,4,9" -> [1, 4, 9]."""
+def parse_seeds(text: str, name: str = "--env-seed") -> list[int]:
+    """"7" -> [7]; "0-99" -> [0, ..., 99]; "1,4,9" -> [1, 4, 9] (``name``: the option, for the
+    error message)."""
     seeds: list[int] = []
     try:
         for part in text.split(","):
@@ -727,7 +728,7 @@ def parse_seeds(text: str) -> list[int]:
             else:
                 seeds.append(int(part))
     except ValueError:
-        raise ValueError(f"--env-seed must be an integer, a range like 0-99 or a list like "
+        raise ValueError(f"{name} must be an integer, a range like 0-99 or a list like "
                          f"1,4,9; got {text!r}") from None
     return seeds
 

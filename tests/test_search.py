@@ -129,6 +129,20 @@ def test_search_many_matches_one_by_one(planner):
     assert not many[1].success and many[1].verification_rollouts == 0
 
 
+def test_variant_shares_compiled_functions(planner):
+    near = terrain_lib.from_json(_one_step_terrain())
+    planner.compile(near)
+    before = planner.compile_seconds
+    v = planner.variant(max_iterations=50, ucb_c=0.1)
+    assert v.config.max_iterations == 50 and planner.config.max_iterations == 200
+    r = v.search(near)
+    assert r.success and planner.compile_seconds == before == v.compile_seconds
+    with pytest.raises(ValueError, match="cannot change gait"):
+        planner.variant(gait="trot")
+    with pytest.raises(ValueError, match="needs a planner built with networks"):
+        planner.variant(method="dyn")
+
+
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "mjxplan.search", *args], capture_output=True,
                           text=True)

@@ -1,0 +1,54 @@
+"""experiments/: per-cell summaries of the sweep CSV, resumable bookkeeping, CLI errors (no
+search runs here: the searches themselves are tested in test_search.py)."""
+
+import math
+
+import pytest
+
+from experiments import heuristics, stone_size_sweep, sweep
+
+
+def _rows(path, cell, outcomes):
+    """Writes one CSV row per (seed, success, rollouts, seconds, error cm) like sweep.run."""
+    for seed, ok, rollouts, seconds, err in outcomes:
+        sweep._append(path, sweep.FIELDS, [*cell.key()[:2], "7.00", cell.method,
+                                           str(cell.adjust), *cell.key()[3:], seed, int(ok), 3,
+                                           rollouts, rollouts, seconds, err, "cpu"])
+
+
+def test_summary_means_are_over_successful_searches(tmp_path):
+    path = tmp_path / "s.csv"
+    cell = sweep.Cell("jump", 0.5, "dyn+adjust")
+    _rows(path, cell, [(0, True, 1, 1.0, "0.2"), (1, True, 3, 3.0, "0.4"),
+                       (2, False, 9, 50.0, "")])
+    s = sweep.summarize(sweep.read_rows(path))[cell.key()]
+    assert s.searches == 3 and math.isclose(s.success_pct, 200 / 3)
+    assert s.rollouts == 2 and s.seconds == 2 and math.isclose(s.contact_error_cm, 0.3)
+    assert sweep.summarize(sweep.read_rows(path), seeds={2})[cell.key()].success_pct == 0
+    assert cell.pruning == "dyn" and cell.adjust
+
+
+def test_tables_from_the_csv(tmp_path):
+    cell = sweep.Cell("jump", 0.5, "kin")
+    _rows(tmp_path / "stone_size_sweep.csv", cell, [(0, True, 2, 1.5, "0.3")])
+    text = stone_size_sweep.report(tmp_path / "stone_size_sweep.csv", {0}, tmp_path)
+    assert "| jump | kin | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 |" in text
+    h = sweep.Cell("trot", 0.5, "dyn+adjust", 0.4, 0.2)
+    _rows(tmp_path / "heuristics.csv", h, [(0, True, 2, 1.5, "0.3")])
+    table = heuristics.table(tmp_path / "heuristics.csv", {0}, 0.5, "dyn+adjust")
+    assert "| α=0.4, β=0.2 (ours, 1) | 100% | 2.00 | 1.50 | 3.0 | 0.30 |" in table
+    assert "| α=0.4, β=0.2 (paper) | 52% | 3.11 | 13.90 | 513.4 | 1.16 |" in table
+
+
+@pytest.mark.parametrize("main, args, expect", [
+    (stone_size_sweep.main, ["--ratios", "0.5,big"], "--ratios must be"),
+    (stone_size_sweep.main, ["--ratios", "3"], "out of range"),
+    (stone_size_sweep.main, ["--methods", "dyn,fast"], "unknown method 'fast'"),
+    (stone_size_sweep.main, ["--gaits", "walk"], "unknown gait 'walk'"),
+    (heuristics.main, ["--seeds", "x"], "--seeds must be"),
+    (heuristics.main, ["--method", "dyn+magic"], "unknown method"),
+])
+def test_bad_arguments_one_line_error(main, args, expect, tmp_path, capsys):
+    assert main([*args, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert expect in err and len(err.splitlines()) == 1
