@@ -16,26 +16,19 @@ import sys
 from pathlib import Path
 
 from experiments import sweep
-from mjxplan import cli, gait as gait_lib, search as search_lib, terrain as terrain_lib
+from mjxplan import cli, search as search_lib, terrain as terrain_lib
 
 GRID = "0,0.2,0.4"
 
 
 def parser() -> cli.Parser:
     p = cli.Parser(prog="python -m experiments.heuristics", description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", default="0-99", help="environment seeds (default %(default)s)")
+    sweep.add_common_arguments(p)
     p.add_argument("--alphas", default=GRID, help="alpha values (default %(default)s)")
     p.add_argument("--betas", default=GRID, help="beta values (default %(default)s)")
     p.add_argument("--ratio", type=float, default=0.5, help="stone size ratio (default 0.5)")
     p.add_argument("--method", default="dyn+adjust",
                    help=f"one of {', '.join(sweep.METHODS)} (default %(default)s)")
-    p.add_argument("--gaits", default="jump,trot")
-    p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
-                   help="seeds searched in lock step (default: 1 on a CPU, 128 on an "
-                        "accelerator)")
-    p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
-                   default=search_lib.SearchConfig().max_iterations)
-    p.add_argument("--out", default="experiments/results", help="directory of the results")
     p.add_argument("--table-only", action="store_true", help="only rewrite the table")
     return p
 
@@ -80,12 +73,8 @@ def main(argv=None) -> int:
         ratio = terrain_lib.check_ratio(args.ratio)
         alphas = sweep.parse_floats(args.alphas, "--alphas")
         betas = sweep.parse_floats(args.betas, "--betas")
-        gaits = [g for g in args.gaits.split(",") if g]
-        for g in gaits:
-            gait_lib.get(g)
-        if args.method not in sweep.METHODS:
-            raise ValueError(f"unknown method {args.method!r}; expected "
-                             f"{', '.join(sweep.METHODS)}")
+        gaits = sweep.parse_gaits(args.gaits)
+        sweep.check_methods([args.method])
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from experiments import sweep
-from mjxplan import cli, gait as gait_lib, search as search_lib, terrain as terrain_lib
+from mjxplan import cli, search as search_lib, terrain as terrain_lib
 
 RATIOS = "0.70,0.65,0.60,0.55,0.50"
 METRICS = {"success_pct": "success rate (%)", "rollouts": "verification rollouts",
@@ -27,17 +27,10 @@ METRICS = {"success_pct": "success rate (%)", "rollouts": "verification rollouts
 def parser() -> cli.Parser:
     p = cli.Parser(prog="python -m experiments.stone_size_sweep",
                    description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", default="0-99", help="environment seeds (default %(default)s)")
+    sweep.add_common_arguments(p)
     p.add_argument("--ratios", default=RATIOS, help="stone size ratios (default %(default)s)")
     p.add_argument("--methods", default=",".join(sweep.METHODS),
                    help="comma-separated subset of %(default)s")
-    p.add_argument("--gaits", default="jump,trot")
-    p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
-                   help="seeds searched in lock step (default: 1 on a CPU, 128 on an "
-                        "accelerator)")
-    p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
-                   default=search_lib.SearchConfig().max_iterations)
-    p.add_argument("--out", default="experiments/results", help="directory of the results")
     p.add_argument("--plot-only", action="store_true", help="only redraw figure and table")
     return p
 
@@ -87,13 +80,8 @@ def main(argv=None) -> int:
     try:
         seeds = search_lib.parse_seeds(args.seeds, "--seeds")
         ratios = [terrain_lib.check_ratio(r) for r in sweep.parse_floats(args.ratios, "--ratios")]
-        gaits = [g for g in args.gaits.split(",") if g]
-        for g in gaits:
-            gait_lib.get(g)
-        methods = [m for m in args.methods.split(",") if m]
-        bad = [m for m in methods if m not in sweep.METHODS]
-        if bad:
-            raise ValueError(f"unknown method {bad[0]!r}; expected {', '.join(sweep.METHODS)}")
+        gaits = sweep.parse_gaits(args.gaits)
+        methods = sweep.check_methods([m for m in args.methods.split(",") if m])
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

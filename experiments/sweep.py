@@ -27,6 +27,8 @@ import jax
 import numpy as np
 
 from benchmarks import common
+from mjxplan import cli
+from mjxplan import gait as gait_lib
 from mjxplan import search as search_lib
 from mjxplan import terrain as terrain_lib
 
@@ -176,6 +178,33 @@ def sweep_seconds(csv_path: Path) -> tuple[float, list[str]]:
     runs = read_rows(runs_path(csv_path))
     machines = sorted({r["machine"] for r in runs})
     return sum(float(r["process_seconds"]) for r in runs), machines
+
+
+def add_common_arguments(p: cli.Parser) -> None:
+    """The options both experiment scripts take (seeds, gaits, batching, budget, output)."""
+    p.add_argument("--seeds", default="0-99", help="environment seeds (default %(default)s)")
+    p.add_argument("--gaits", default="jump,trot")
+    p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
+                   help="seeds searched in lock step (default: 1 on a CPU, 128 on an "
+                        "accelerator)")
+    p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
+                   default=search_lib.SearchConfig().max_iterations)
+    p.add_argument("--out", default="experiments/results", help="directory of the results")
+
+
+def parse_gaits(text: str) -> list[str]:
+    """"jump,trot" -> ["jump", "trot"]; a ValueError names an unknown gait."""
+    gaits = [g for g in text.split(",") if g]
+    for g in gaits:
+        gait_lib.get(g)
+    return gaits
+
+
+def check_methods(methods: list[str]) -> list[str]:
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ValueError(f"unknown method {bad[0]!r}; expected {', '.join(METHODS)}")
+    return methods
 
 
 def parse_floats(text: str, name: str) -> list[float]:

@@ -56,6 +56,13 @@ from mjxplan import wbc
 METHODS = ("kin", "dyn")
 
 
+def check_method(method: str) -> str:
+    """``method`` if it is one of METHODS, else a one-line ValueError."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    return method
+
+
 @dataclasses.dataclass(frozen=True)
 class SearchConfig:
     """Search settings (the CLI is generated from these fields).
@@ -328,9 +335,7 @@ class Planner:
 
     def __init__(self, config: SearchConfig, classifier=None, predictor=None,
                  num_stones: int = 35):
-        if config.method not in METHODS:
-            raise ValueError(f"unknown method {config.method!r}; expected one of "
-                             f"{', '.join(METHODS)}")
+        check_method(config.method)
         if config.max_candidates is None:
             config = dataclasses.replace(
                 config, max_candidates=1 if jax.default_backend() == "cpu" else 8)
@@ -373,9 +378,7 @@ class Planner:
             raise ValueError(f"variant() cannot change {', '.join(bad)} (they change the "
                              "compiled functions); make a new Planner")
         config = dataclasses.replace(self.config, **changes)
-        if config.method not in METHODS:
-            raise ValueError(f"unknown method {config.method!r}; expected one of "
-                             f"{', '.join(METHODS)}")
+        check_method(config.method)
         if config.method == "dyn" and self.classifier is None:
             raise ValueError("variant(method='dyn') needs a planner built with networks")
         other = copy.copy(self)
@@ -844,9 +847,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         gait_lib.get(args.gait)
-        if args.method not in METHODS:
-            raise ValueError(f"unknown method {args.method!r}; expected one of "
-                             f"{', '.join(METHODS)}")
+        check_method(args.method)
         if args.terrain:
             terrains = [(None, terrain_lib.load(args.terrain))]
         else:
