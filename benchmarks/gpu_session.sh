@@ -10,8 +10,8 @@
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics, resumed from the
 #           committed CSVs in experiments/results (results.tar.gz: exp/)
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
-#           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), then
-#           seeds 0-49 of the other variants of issue 7
+#           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time)
+#   search_more  seeds 0-49 of the other variants of issue 7
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
@@ -54,8 +54,11 @@ search)
   timeout 240 $B --seeds 0-99 --variants jump:0.5:dyn:adjust:0.2:0.4 > $R/search_0-99.txt 2>&1
   pack
   timeout 150 $B --seeds 0-9 --batch-envs 1 --out /tmp/sb1 --variants jump:0.5:dyn:adjust:0.2:0.4 \
-    > $R/search_0-9_single.txt 2>&1; pack
-  timeout 400 $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \
+    > $R/search_0-9_single.txt 2>&1
+  cp -r /tmp/sb /tmp/sb1 $R/ 2>/dev/null; pack ;;
+search_more)
+  B="python3 -m benchmarks.search --out /tmp/sb"
+  timeout ${MORE_S:-400} $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \
     jump:0.5:kin:adjust:0.2:0.4 > $R/search_more.txt 2>&1
   cp -r /tmp/sb /tmp/sb1 $R/ 2>/dev/null; pack ;;
 esac
