@@ -7,8 +7,8 @@
 #   predictor  level-field datasets (--height 0) and predictors trained on them (pck/GAIT)
 #   throughput  controller throughput (jump, batch 16384)
 #   verify  batched verification cost (64 plans vs 1)
-#   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics, resumed from the
-#           committed CSVs in experiments/results (results.tar.gz: exp/)
+#   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
+#           deadline, resumed from the committed CSVs in experiments/results (results.tar.gz: exp/)
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time)
 #   search_more  seeds 0-49 of the other variants of issue 7
@@ -17,6 +17,8 @@ export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
 cp experiments/results/*.csv $R/exp/ 2>/dev/null
 pack() { tar czf $OUT/results.tar.gz -C $R .; }
+# seconds left before DEADLINE (default 570 s after the start: the device call's limit is 600)
+left() { echo $(( ${DEADLINE:-570} - SECONDS )); }
 nvidia-smi -L | tee $R/gpu.txt
 for phase in "$@"; do
 case "$phase" in
@@ -44,10 +46,10 @@ throughput)
 verify)
   timeout ${VERIFY_S:-150} python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
 sweep)
-  timeout ${SWEEP_S:-560} python3 -m experiments.stone_size_sweep --out $R/exp > $R/sweep.txt 2>&1
+  timeout $(left) python3 -m experiments.stone_size_sweep --out $R/exp > $R/sweep.txt 2>&1
   pack ;;
 heuristics)
-  timeout ${HEUR_S:-560} python3 -m experiments.heuristics --out $R/exp > $R/heuristics.txt 2>&1
+  timeout $(left) python3 -m experiments.heuristics --out $R/exp > $R/heuristics.txt 2>&1
   pack ;;
 search)
   B="python3 -m benchmarks.search --out /tmp/sb"
