@@ -194,6 +194,10 @@ def adjustment(go2, n_plans: int, n_transitions: int, seed: int, checkpoints: st
     from pathlib import Path
 
     from mjxplan import networks
+
+    def flat_ground(xy):
+        return jnp.zeros(xy.shape[:-1])
+
     rows = []
     for gait in GAITS_SELECTED:
         cfg = _config(gait)
@@ -203,7 +207,7 @@ def adjustment(go2, n_plans: int, n_transitions: int, seed: int, checkpoints: st
                 else networks.default_checkpoint(gait, "predictor"))
         model = networks.load(path, "predictor")
         for height, (name, fn) in itertools.product(
-                heights, (("off", None), ("on", networks.adjustment_fn(model)))):
+                heights, (("off", None), ("on", networks.adjustment_fn(model, flat_ground)))):
             plans = rollout.random_plans(jax.random.key(seed), feet, n_plans, n_transitions,
                                          height=height)
             run = jax.jit(jax.vmap(lambda p, prm: rollout.rollout(go2, cfg, prm, p,

@@ -10,7 +10,8 @@
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
 #           deadline, resumed from the committed CSVs in experiments/results (results.tar.gz: exp/)
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
-#           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time)
+#           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
+#           8 and with 1 candidate per verification call
 #   search_more  seeds 0-49 of the other variants of issue 7
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
@@ -57,7 +58,10 @@ search)
   pack
   timeout 150 $B --seeds 0-9 --batch-envs 1 --out /tmp/sb1 --variants jump:0.5:dyn:adjust:0.2:0.4 \
     > $R/search_0-9_single.txt 2>&1
-  cp -r /tmp/sb /tmp/sb1 $R/ 2>/dev/null; pack ;;
+  pack
+  timeout 120 $B --seeds 0-9 --batch-envs 1 --max-candidates 1 --out /tmp/sb1k1 \
+    --variants jump:0.5:dyn:adjust:0.2:0.4 > $R/search_0-9_single_k1.txt 2>&1
+  cp -r /tmp/sb /tmp/sb1 /tmp/sb1k1 $R/ 2>/dev/null; pack ;;
 search_more)
   B="python3 -m benchmarks.search --out /tmp/sb"
   timeout ${MORE_S:-400} $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \

@@ -7,8 +7,8 @@ BENCHMARKS.md.
 
 A variant is ``gait:ratio:method:adjust|noadjust:alpha:beta``. Per-seed rows go to
 ``--out/VARIANT/results.csv`` (the search CLI's resumable CSV: a rerun skips finished seeds,
-and the table is computed from the CSV, so it covers resumed runs too; "total s" is then the
-sum of the per-seed wall times).
+and the table is computed from the CSV, so it covers resumed runs too, except "run s", the
+last process's search time).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ def main(argv=None) -> None:
     p.add_argument("--seeds", default="0-49")
     p.add_argument("--variants", nargs="+", default=["jump:0.5:dyn:adjust:0.2:0.4"])
     p.add_argument("--batch-envs", type=int, default=None)
+    p.add_argument("--max-candidates", type=int, default=None)
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
     rows = []
@@ -42,9 +43,12 @@ def main(argv=None) -> None:
         cli_args, name = _variant(text)
         out = Path(args.out) / name
         extra = ["--batch-envs", str(args.batch_envs)] if args.batch_envs else []
+        if args.max_candidates:
+            extra += ["--max-candidates", str(args.max_candidates)]
         t0 = time.perf_counter()
+        run: dict = {}
         search.main(["--env-seed", args.seeds, *cli_args, "--out", str(out), "--no-picture",
-                     *extra])
+                     *extra], run)
         elapsed = time.perf_counter() - t0
         with (out / "results.csv").open() as f:
             res = list(csv.DictReader(f))
@@ -56,17 +60,21 @@ def main(argv=None) -> None:
         rows.append([text, len(res), f"{100 * len(ok) / max(len(res), 1):.0f}",
                      f"{statistics.mean(float(r['verification_rollouts']) for r in res):.2f}",
                      f"{med('iterations'):.0f}", f"{med('wall_seconds'):.2f}",
-                     f"{sum(float(r['wall_seconds']) for r in res):.1f}", f"{elapsed:.0f}",
+                     f"{sum(float(r['wall_seconds']) for r in res):.1f}",
+                     f"{run.get('seconds', float('nan')):.1f}", f"{elapsed:.0f}",
                      f"{statistics.mean(err):.2f}" if err else "-"])
         print(rows[-1], flush=True)
     print(common.append(
         "Search (python -m mjxplan.search over seeds)",
         ["variant gait:ratio:method:adjust:alpha:beta", "seeds", "success %",
          "verification rollouts (mean)", "iterations (median)", "wall s (median, compile apart)",
-         "total s (sum of per-seed wall)", "process s (incl. compile)",
+         "sum of per-seed wall s", "run s (compile apart)", "process s (incl. compile)",
          "contact err cm (mean, found plans)"], rows,
         notes=f"Seeds {args.seeds}; shipped checkpoints; batch-envs "
               f"{args.batch_envs or 'default (1 on CPU, 128 on an accelerator)'}; "
+              f"max-candidates {args.max_candidates or 'default (1 on CPU, 8 on an accelerator)'}"
+              "; run s: the whole process's search time without compilation (seeds run in "
+              "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))
 
 

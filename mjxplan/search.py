@@ -20,9 +20,12 @@ A search state is the stone under each foot (FL, FR, RL, RR). One iteration:
    first candidates fell from 80 to 16.
 4. Backup of the reward along the path.
 
-Before the first iteration a breadth-first search over distinct kinematically feasible states
-(``kinematic_depth``) checks that the goal can be reached at all within ``max_transitions``;
-when it cannot, the search ends at once without a plan (0 iterations).
+When the first ``iterations_per_round`` iterations gave no candidate, a breadth-first search
+over distinct kinematically feasible states (``kinematic_depth``) checks that the goal can be
+reached at all within ``max_transitions``; when it cannot, the search ends there without a
+plan. (Run first, it cost 0.77 s of a 1-3 s search on the 2-core CPU, seeds 1-3 at ratio
+0.50, while nearly every search finds its first candidate within a few iterations.) The
+kinematic successors of a state are computed once per search and shared by the two.
 
 Candidates are gathered over ``iterations_per_round`` iterations and verified together in one
 batched ``terrain.verify`` call (with learned target adjustment when ``adjust``); a failed plan
@@ -175,19 +178,26 @@ def successors(neighbours: list[np.ndarray], centers: np.ndarray, current: np.nd
 
 
 def kinematic_depth(neighbours: list[np.ndarray], centers: np.ndarray, start: tuple,
-                    goal: tuple, nominal_xy: np.ndarray, config: SearchConfig) -> int | None:
+                    goal: tuple, nominal_xy: np.ndarray, config: SearchConfig,
+                    successors_of=None) -> int | None:
     """Fewest transitions from ``start`` to ``goal`` (stone 4-tuples) through kinematically
     feasible states, by breadth-first search over distinct states, or None when the goal is
     not reachable within ``config.max_transitions``. A bound for both methods: learned pruning
     only removes successors. (The MCTS tree does not merge equal states, so on a terrain
-    whose goal is out of reach it would spend its whole budget re-expanding a few dozen.)"""
+    whose goal is out of reach it would spend its whole budget re-expanding a few dozen.)
+
+    ``successors_of``: ``state tuple -> successors [M, 4]`` (default: ``successors``), e.g. a
+    search's cache."""
+    if successors_of is None:
+        def successors_of(state):
+            return successors(neighbours, centers, np.asarray(state), nominal_xy, config)
     if start == goal:
         return 0
     frontier, seen = {start}, {start}
     for depth in range(1, config.max_transitions + 1):
         nxt = set()
         for state in frontier:
-            for succ in successors(neighbours, centers, np.asarray(state), nominal_xy, config):
+            for succ in successors_of(state):
                 key = tuple(int(x) for x in succ)
                 if key == goal:
                     return depth
@@ -353,6 +363,7 @@ class Planner:
         residual = networks.adjustment_fn(predictor) if config.adjust else None
         self._residual = residual
         self._compiled = _Compiled()        # shared with variant() copies
+        self._start_qpos = jax.jit(lambda t: terrain_lib.start_qpos(self.robot, t)[0])
         self._score = None
         if classifier is not None:
             kin, radius = self.robot.kin, self.robot.foot_radius
@@ -393,6 +404,7 @@ class Planner:
             return 0.0
         t0 = time.perf_counter()
         self._compiled.verify = self._compiled_verify(terrain, None)
+        self.start_state(terrain)                       # compiles the start pose
         return self._compile_scoring(t0)
 
     def _compiled_verify(self, terrain: terrain_lib.Terrain, num_envs: int | None):
@@ -442,8 +454,7 @@ class Planner:
 
     def start_state(self, terrain: terrain_lib.Terrain):
         """Predicted-state root: standing still on the start stones."""
-        qpos, _ = terrain_lib.start_qpos(self.robot, terrain)
-        qpos = np.asarray(qpos)
+        qpos = np.asarray(self._start_qpos(terrain))
         b = self.robot.ids.qpos_base
         q = qpos[self.robot.ids.joint_qpos].ravel()
         state = np.concatenate([[1.0, 0, 0, 0], q, np.zeros(6)]).astype(np.float32)
@@ -522,6 +533,7 @@ class Planner:
         t0 = time.perf_counter()
         c.verify_many = self._compiled_verify(terrain, num_envs)
         c.many_envs = num_envs
+        self.start_state(terrain)                       # compiles the start pose
         return self._compile_scoring(t0)
 
     def _search_steps(self, terrain: terrain_lib.Terrain):
@@ -541,8 +553,19 @@ class Planner:
         def goal_h(succ):
             return h_goal(centers, succ, goal_idx, d_max)
 
-        if kinematic_depth(neighbours, centers, start, goal, self.nominal_xy, cfg) is None:
-            return SearchResult(False, None, None, 0, 0, 0, 0.0, float("nan"), 0)
+        cache: dict[tuple, np.ndarray] = {}
+
+        def successors_of(stones: tuple) -> np.ndarray:
+            """Kinematically feasible successors of a stone state (cached per search)."""
+            if stones not in cache:
+                cache[stones] = successors(neighbours, centers, np.asarray(stones),
+                                           self.nominal_xy, cfg)
+            return cache[stones]
+
+        def reachable() -> bool:
+            return kinematic_depth(neighbours, centers, start, goal, self.nominal_xy, cfg,
+                                   successors_of) is not None
+
         state, pos, yaw = self.start_state(terrain)
         nodes = [_Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)]
 
@@ -550,7 +573,7 @@ class Planner:
             """Successors of a node: stones [M, 4], h [M], and predicted states (dyn), best
             first: the goal state, then by decreasing h (selection and simulation take the
             first)."""
-            succ = successors(neighbours, centers, np.asarray(node.stones), self.nominal_xy, cfg)
+            succ = successors_of(node.stones)
             if len(succ) == 0:
                 return succ, np.zeros(0), None
             h = goal_h(succ)
@@ -630,6 +653,8 @@ class Planner:
 
         iteration = 0
         while iteration < cfg.max_iterations and found is None:
+            if iteration == cfg.iterations_per_round and not tried and not reachable():
+                break
             iteration += 1
             # 1. selection
             i = 0
@@ -839,7 +864,9 @@ def parser():
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, summary: dict | None = None) -> int:
+    """The CLI; ``summary`` (a dict), when given, receives ``seconds`` (the whole run, compile
+    apart), ``compile_seconds`` and ``searches``."""
     import csv
     import sys
     from pathlib import Path
@@ -907,8 +934,11 @@ def main(argv: list[str] | None = None) -> int:
             compile_s = planner.compile_seconds - before
             planner.search_many([t for _, t in chunk], on_result=lambda i, r: report(
                 chunk[i][0], chunk[i][1], r, compile_s if i == 0 else 0.0))
+    total = time.perf_counter() - t_start - planner.compile_seconds
+    if summary is not None:
+        summary.update(seconds=total, compile_seconds=planner.compile_seconds,
+                       searches=len(todo))
     if len(todo) > 1:
-        total = time.perf_counter() - t_start - planner.compile_seconds
         print(f"{sum(r.success for r in results)} / {len(todo)} plans found; {total:.1f} s "
               "in total "
               f"(compile apart: {planner.compile_seconds:.1f} s), {batch} environment(s) per "
