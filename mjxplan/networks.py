@@ -127,7 +127,8 @@ def feasibility(logits: jax.Array) -> jax.Array:
 
 
 def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
-                       contacts: jax.Array) -> tuple[jax.Array, jax.Array]:
+                       contacts: jax.Array, above_ground: jax.Array | None = None
+                       ) -> tuple[jax.Array, jax.Array]:
     """Next state and landing residual of transitions that land on ``contacts``.
 
     Args:
@@ -135,6 +136,8 @@ def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
       state: [..., 22] robot state in the base frame.
       feet: [..., 4, 3] current contact points in the base frame.
       contacts: [..., 4, 3] the contacts to land on, base frame.
+      above_ground: [..., 4] how far each contact floats above the ground under it (m);
+        None: 0, the contacts lie on the ground (stones, level fields).
 
     Returns:
       next state [..., 22] (in the base frame before the transition) and residual
@@ -148,14 +151,18 @@ def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
     correlation 0.3 as given, 0.6-0.8 on the plane).
     """
     plane = jnp.mean(feet[..., 2], axis=-1, keepdims=True)                  # [..., 1]
-    feet, contacts = feet.at[..., 2].set(plane), contacts.at[..., 2].set(plane)
+    lifted = plane if above_ground is None else plane + above_ground
+    feet, contacts = feet.at[..., 2].set(plane), contacts.at[..., 2].set(lifted)
     y = model.apply_raw(_inputs(state, feet, contacts))
     return y[..., :dataset.STATE_DIM], y[..., dataset.STATE_DIM:].reshape(y.shape[:-1] + (4, 3))
 
 
-def adjustment_fn(model: TrainedModel):
+def adjustment_fn(model: TrainedModel, ground_height=None):
     """A ``rollout`` target-adjustment hook: commands ``target - residual`` so that the feet
     land on the plan's targets (``rollout.ResidualFn``).
+
+    ``ground_height``: ``xy [4, 2] -> [4]`` heights of the ground under the targets (world),
+    e.g. ``lambda xy: jnp.zeros(4)`` on flat ground; None: the targets lie on the ground.
 
     Only the horizontal part is adjusted: the height a foot lands at is set by the ground or
     stone under it, so a vertical residual (large on flat ground when targets are given
@@ -165,8 +172,9 @@ def adjustment_fn(model: TrainedModel):
     def fn(rs: robot_lib.RobotState, feet: jax.Array, targets: jax.Array) -> jax.Array:
         yaw = dataset.heading_yaw(rs.quat)
         state = dataset.state_in_frame(rs, yaw)
+        above = None if ground_height is None else targets[:, 2] - ground_height(targets[:, :2])
         _, residual = predict_transition(model, state, dataset.to_frame(feet, rs.pos, yaw),
-                                         dataset.to_frame(targets, rs.pos, yaw))
+                                         dataset.to_frame(targets, rs.pos, yaw), above)
         world = dataset.from_frame(residual, jnp.zeros(3), yaw)               # axes only
         return -world * jnp.asarray([1.0, 1.0, 0.0])
 
