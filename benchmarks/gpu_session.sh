@@ -5,6 +5,7 @@
 #   data    the paper-sized datasets (143 000 transitions per gait, benchmarks.collect rows) and
 #           the networks trained on them (results.tar.gz: ck/GAIT/...)
 #   predictor  level-field datasets (--height 0) and predictors trained on them (pck/GAIT)
+#   union   both datasets per gait again and predictors trained on their union (uck/GAIT)
 #   throughput  controller throughput (jump, batch 16384)
 #   verify  batched verification cost (64 plans vs 1)
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
@@ -26,7 +27,7 @@ case "$phase" in
 data)
   for g in jump trot; do
     timeout 150 python3 -m benchmarks.collect --gait $g --transitions 143000 --num-envs 16384 \
-      --plan-length 9 --seed 0 --out /tmp/data/$g > $R/collect_$g.txt 2>&1
+      --plan-length 9 --seed 0 --no-progress --out /tmp/data/$g > $R/collect_$g.txt 2>&1
     timeout 140 python3 -m mjxplan.train --data /tmp/data/$g --out $R/ck/$g \
       > $R/train_$g.txt 2>$R/train_log_$g.txt
     pack
@@ -39,6 +40,19 @@ predictor)
       --plan-length 8 --seed 5 --height 0 --no-progress --out /tmp/pdata/$g > $R/pcollect_$g.txt 2>&1
     timeout 120 python3 -m mjxplan.train --data /tmp/pdata/$g --out $R/pck/$g \
       --networks predictor > $R/ptrain_$g.txt 2>$R/ptrain_log_$g.txt
+    pack
+  done ;;
+union)
+  # predictors trained on the union of the flat-ground data with commanded heights (the data
+  # phase's sets) and the level-field data (the predictor phase's): they are told how far a
+  # target floats above the ground (networks.predict_transition above_ground)
+  for g in ${UNION_GAITS:-jump trot}; do
+    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions 143000 --num-envs 16384 \
+      --plan-length 9 --seed 0 --no-progress --out /tmp/data/$g > $R/collect_$g.txt 2>&1
+    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions 131072 --num-envs 16384 \
+      --plan-length 8 --seed 5 --height 0 --no-progress --out /tmp/pdata/$g > $R/pcollect_$g.txt 2>&1
+    timeout $(left) python3 -m mjxplan.train --data /tmp/data/$g /tmp/pdata/$g --out $R/uck/$g \
+      --networks predictor > $R/utrain_$g.txt 2>$R/utrain_log_$g.txt
     pack
   done ;;
 throughput)

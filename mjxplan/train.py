@@ -2,9 +2,12 @@
 target-adjustment network on a collected dataset, writes Orbax checkpoints and a metrics report.
 
     python -m mjxplan.train --data data/jump --out runs/jump
+    python -m mjxplan.train --data data/jump data/jump_level --networks predictor --out runs/p
 
 Validation: the last ``--val-transitions`` rows of the dataset (whole environments' plans, as
-rows are stored environment-major), or a separate ``--val-data`` directory. Training: Optax Adam,
+rows are stored environment-major), or a separate ``--val-data`` directory. With several
+``--data`` directories (one gait) the networks train on their union, and each gives the
+share of the validation rows that its size is of the whole. Training: Optax Adam,
 learning rate ``--lr`` decayed by ``--decay`` per epoch, mini-batches of ``--batch-size``, Gaussian
 input noise of variance ``--noise-var`` on the normalised inputs; BCE on logits (classifier),
 MSE on normalised outputs (predictor, successful transitions only, achieved contacts as input).
@@ -83,6 +86,35 @@ def _split(arrays: dict[str, np.ndarray], n_val: int):
                          f"{n - 1} rows")
     return ({k: v[:n - n_val] for k, v in arrays.items()},
             {k: v[n - n_val:] for k, v in arrays.items()})
+
+
+def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def load_union(data) -> tuple[list[dict[str, np.ndarray]], list[dict[str, Any]]]:
+    """The datasets of ``data`` (one directory or a list of them): arrays and manifests.
+
+    Raises:
+      ValueError: the datasets hold different gaits.
+    """
+    dirs = [data] if isinstance(data, (str, Path)) else list(data)
+    loaded = [dataset.load(d) for d in dirs]
+    gaits = {m.get("gait") for _, m in loaded}
+    if len(gaits) > 1:
+        names = ", ".join(sorted(map(str, gaits)))
+        raise ValueError(f"the --data directories hold different gaits ({names}); train one "
+                         "gait at a time")
+    return [a for a, _ in loaded], [m for _, m in loaded]
+
+
+def split_union(parts: list[dict[str, np.ndarray]], n_val: int):
+    """Training and validation rows of several datasets: each gives the last rows of its
+    share (its size over the total) of ``n_val``."""
+    sizes = [len(p["label"]) for p in parts]
+    shares = [round(n_val * n / sum(sizes)) for n in sizes]
+    pairs = [_split(p, max(k, 1)) for p, k in zip(parts, shares)]
+    return _concat([t for t, _ in pairs]), _concat([v for _, v in pairs])
 
 
 def _predictor_xy(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -205,23 +237,27 @@ def predictor_metrics(model: networks.TrainedModel, x: np.ndarray,
     return res
 
 
-def train(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(),
+def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
           val_data: str | Path | None = None, kinds=networks.KINDS, log=print) -> dict[str, Any]:
-    """Trains the networks on ``data``, writes ``out/{classifier,predictor}`` and
-    ``out/metrics.json``; returns the metrics."""
-    arrays, manifest = dataset.load(data)
+    """Trains the networks on ``data`` (a dataset directory or a list of them, one gait),
+    writes ``out/{classifier,predictor}`` and ``out/metrics.json``; returns the metrics."""
+    parts, manifests = load_union(data)
+    manifest = manifests[0]
     if val_data is not None:
-        tr, va = arrays, dataset.load(val_data)[0]
+        tr, va = _concat(parts), dataset.load(val_data)[0]
     else:
-        tr, va = _split(arrays, config.val_transitions)
+        tr, va = split_union(parts, config.val_transitions)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics: dict[str, Any] = {"data": str(data), "gait": manifest.get("gait"),
+    data_names = [str(data)] if isinstance(data, (str, Path)) else [str(d) for d in data]
+    metrics: dict[str, Any] = {"data": ", ".join(data_names), "gait": manifest.get("gait"),
                                "train_transitions": int(len(tr["label"])),
                                "val_transitions": int(len(va["label"])),
                                "config": dataclasses.asdict(config)}
+    described = [{k: m.get(k) for k in ("gait", "transitions", "seed", "plans")}
+                 for m in manifests]
     extra = {"gait": manifest.get("gait"), "train_config": dataclasses.asdict(config),
-             "dataset": {k: manifest.get(k) for k in ("gait", "transitions", "seed", "plans")}}
+             "dataset": described[0] if len(described) == 1 else described}
     histories = {}
     for kind in kinds:
         t0 = time.perf_counter()
@@ -251,8 +287,7 @@ def plots(out: str | Path, data: str | Path, config: TrainConfig) -> list[Path]:
     metrics = json.loads((out / "metrics.json").read_text())
     paths = [viz.loss_png(out / "loss.png", metrics["history"])]
     if (out / "classifier").exists():
-        arrays, _ = dataset.load(data)
-        _, va = _split(arrays, config.val_transitions)
+        _, va = split_union(load_union(data)[0], config.val_transitions)
         model = networks.load(out / "classifier", "classifier")
         logits = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(va["features"])))[:, 0]
         fpr, tpr = roc_curve(va["label"], logits)
@@ -264,7 +299,8 @@ def parser() -> argparse.ArgumentParser:
     p = cli.Parser(prog="python -m mjxplan.train",
                                 description="Train the feasibility classifier and the state "
                                             "predictor / target-adjustment network.")
-    p.add_argument("--data", required=True, help="dataset directory (python -m mjxplan.collect)")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="dataset directory (python -m mjxplan.collect); several: their union")
     p.add_argument("--val-data", help="separate validation dataset (default: the last "
                                       "--val-transitions rows of --data)")
     p.add_argument("--out", required=True, help="output directory for checkpoints and metrics")

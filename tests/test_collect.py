@@ -140,6 +140,29 @@ def test_training_writes_checkpoints_and_metrics(trained):
     bumpy = targets.at[:, :, 2].add(jnp.asarray([0.03, -0.02, 0.01, 0.0]))
     _, res_bumpy = networks.predict_transition(pred, state, feet, bumpy)
     assert jnp.allclose(res_bumpy, networks.predict_transition(pred, state, feet, targets)[1])
+    # Told how far the targets float above the ground, it sees them that much above the plane.
+    above = jnp.asarray([0.03, -0.02, 0.01, 0.0])
+    plane = feet[:, :, 2].mean(-1, keepdims=True)
+    raw = pred.apply_raw(networks._inputs(state, feet.at[:, :, 2].set(plane),
+                                          targets.at[:, :, 2].set(plane + above)))
+    np.testing.assert_allclose(networks.predict_transition(pred, state, feet, targets, above)[1],
+                               raw[:, 22:].reshape(5, 4, 3), atol=1e-6)
+    assert not jnp.allclose(networks.predict_transition(pred, state, feet, targets, above)[1],
+                            res_bumpy)
+
+
+def test_training_on_a_union_of_datasets(collected, tmp_path):
+    cfg = train.TrainConfig(epochs=1, batch_size=4, val_transitions=4)
+    n = len(dataset.load(collected / "full")[0]["label"])
+    m = train.train([collected / "full", collected / "full"], tmp_path / "u", cfg,
+                    kinds=("predictor",), log=None)
+    assert m["train_transitions"] == 2 * (n - 2) and m["val_transitions"] == 4
+    other = tmp_path / "other"
+    shutil.copytree(collected / "full", other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    (other / "manifest.json").write_text(json.dumps({**manifest, "gait": "trot"}))
+    with pytest.raises(ValueError, match="different gaits"):
+        train.train([collected / "full", other], tmp_path / "v", cfg, log=None)
 
 
 def test_checkpoint_errors_are_one_line(trained, tmp_path):
