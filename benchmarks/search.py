@@ -72,7 +72,8 @@ def main(argv=None) -> None:
          "contact err cm (mean, found plans)"], rows,
         notes=f"Seeds {args.seeds}; shipped checkpoints; batch-envs "
               f"{args.batch_envs or 'default (1 on CPU, 128 on an accelerator)'}; "
-              f"max-candidates {args.max_candidates or 'default (1 on CPU, 8 on an accelerator)'}"
+              "max-candidates "
+              f"{args.max_candidates or 'default (8 in lock step on an accelerator, else 1)'}"
               "; run s: the whole process's search time without compilation (seeds run in "
               "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))

@@ -100,7 +100,10 @@ class SearchConfig:
         verification call). None: 1 on a CPU, where a rollout batch costs about its size
         times one plan and the first candidate usually passes (measured, seeds 0-7 at ratio
         0.50: median search 0.5 s with 1, 2.8 s with 8), and 8 on an accelerator, where 8
-        plans cost little more than 1.
+        plans cost little more than 1 in lock-step batches over environments
+        (``search_many``). One environment alone does better with 1 there too (H200, seeds
+        0-9: median 2.00 s with 1, 3.01 s with 8: gathering 8 candidates takes about 9
+        iterations and an 8-plan call costs 0.3-1 s more); the CLI picks 1 then.
     """
 
     gait: str = "jump"
@@ -852,7 +855,8 @@ def parser():
                    default=d.max_iterations)
     p.add_argument("--max-candidates", type=cli.integer("--max-candidates", True),
                    default=d.max_candidates, help="plans per batched verification call "
-                   "(default: 1 on a CPU, 8 on an accelerator)")
+                   "(default: 8 for environments searched in lock step on an accelerator, "
+                   "else 1)")
     p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
                    help="environments searched in lock step, their candidates verified in one "
                         "batched call (default: 1 on a CPU, 128 on an accelerator)")
@@ -884,10 +888,12 @@ def main(argv: list[str] | None = None, summary: dict | None = None) -> int:
             raise ValueError("--video needs a single environment (one --env-seed or --terrain)")
         if args.video and not args.video.lower().endswith(".gif"):
             raise ValueError(f"--video writes a GIF; give a .gif file name, got {args.video!r}")
+        batch = args.batch_envs or (1 if jax.default_backend() == "cpu" else 128)
+        alone = batch == 1 or len(terrains) == 1
         config = SearchConfig(gait=args.gait, method=args.method, adjust=args.adjust,
                               alpha=args.alpha, beta=args.beta,
                               max_iterations=args.max_iterations,
-                              max_candidates=args.max_candidates)
+                              max_candidates=args.max_candidates or (1 if alone else None))
         cli.enable_compilation_cache()
         num_stones = terrains[0][1].num_stones if args.terrain else 35
         planner = Planner(config, num_stones=num_stones)
@@ -919,7 +925,6 @@ def main(argv: list[str] | None = None, summary: dict | None = None) -> int:
         results.append(r)
         _report(out, csv_path, seed, terrain, r, compile_s, meta, not args.no_picture)
 
-    batch = args.batch_envs or (1 if jax.default_backend() == "cpu" else 128)
     t_start = time.perf_counter()
     if batch == 1 or len(todo) == 1:
         for seed, terrain in todo:
