@@ -43,10 +43,17 @@ class CheckpointError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class NetworkConfig:
-    """Architecture of one network."""
+    """Architecture of one network, and what its training data spanned.
+
+    ``height_range``: the largest commanded height above the ground in the training data (m,
+    from the datasets' plan distributions); 0 for a predictor trained on level fields only,
+    which then takes every contact to lie on the ground (``predict_transition`` ignores
+    ``above_ground``).
+    """
 
     kind: str = "classifier"
     hidden: tuple[int, ...] = (64, 64, 64, 64)
+    height_range: float = 0.0
 
     @property
     def outputs(self) -> int:
@@ -137,21 +144,26 @@ def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
       feet: [..., 4, 3] current contact points in the base frame.
       contacts: [..., 4, 3] the contacts to land on, base frame.
       above_ground: [..., 4] how far each contact floats above the ground under it (m);
-        None: 0, the contacts lie on the ground (stones, level fields).
+        None: 0, the contacts lie on the ground (stones, level fields). Used by a model
+        trained on such heights (``NetworkConfig.height_range`` > 0), ignored otherwise.
 
     Returns:
       next state [..., 22] (in the base frame before the transition) and residual
       [..., 4, 3] (achieved - commanded, base-frame axes).
 
-    The predictor learns on a level field (``collect`` with ``--height 0``), where every
-    current and target contact lies on one plane, so its inputs are put on one plane here:
-    every contact's height becomes the mean height of the current feet. Fed the stones' real
-    height differences (up to 4 cm, never seen in training) its residuals hardly correlated
-    with the controller's (measured on the verified plans of seeds 0-3, ratio 0.50, jump:
-    correlation 0.3 as given, 0.6-0.8 on the plane).
+    The predictor learns on flat ground, where every current contact lies on one plane, so
+    its inputs are put on one plane here: every contact's height becomes the mean height of
+    the current feet, plus ``above_ground``. Fed the stones' real height differences (up to
+    4 cm, never seen in training) its residuals hardly correlated with the controller's
+    (measured on the verified plans of seeds 0-3, ratio 0.50, jump: correlation 0.3 as given,
+    0.6-0.8 on the plane). Level-field data (``collect --height 0``) teaches it targets that
+    lie on the ground; data with commanded heights (the default plans) teaches it targets
+    that float above or below the ground, which the foot never meets (the shipped jump
+    predictor learned from both, the trot's from level data only: ``assets/checkpoints``).
     """
     plane = jnp.mean(feet[..., 2], axis=-1, keepdims=True)                  # [..., 1]
-    lifted = plane if above_ground is None else plane + above_ground
+    knows = above_ground is not None and model.config.height_range > 0
+    lifted = plane + above_ground if knows else plane
     feet, contacts = feet.at[..., 2].set(plane), contacts.at[..., 2].set(lifted)
     y = model.apply_raw(_inputs(state, feet, contacts))
     return y[..., :dataset.STATE_DIM], y[..., dataset.STATE_DIM:].reshape(y.shape[:-1] + (4, 3))
@@ -183,6 +195,14 @@ def adjustment_fn(model: TrainedModel, ground_height=None):
 
 # --------------------------------------------------------------------------------------------
 # Checkpoints (Orbax).
+
+
+def height_range(datasets) -> float:
+    """The largest commanded target height of the described datasets (a checkpoint's
+    ``dataset`` metadata: one manifest summary or a list of them; 0 when absent)."""
+    described = datasets if isinstance(datasets, list) else [datasets or {}]
+    return max([float((d.get("plans") or {}).get("height") or 0.0) for d in described],
+               default=0.0)
 
 
 def init_params(config: NetworkConfig, key: jax.Array) -> Any:
@@ -238,7 +258,8 @@ def load(path: str | Path, kind: str | None = None) -> TrainedModel:
     meta = read_meta(path)
     if kind is not None and meta["kind"] != kind:
         raise CheckpointError(f"checkpoint {path} holds a {meta['kind']}, not a {kind}")
-    config = NetworkConfig(meta["kind"], tuple(int(h) for h in meta["hidden"]))
+    config = NetworkConfig(meta["kind"], tuple(int(h) for h in meta["hidden"]),
+                           height_range(meta.get("dataset")))
     params = init_params(config, jax.random.key(0))
     n_out = config.outputs
     target = {"params": params, "x_mean": np.zeros(dataset.FEATURE_DIM, np.float32),

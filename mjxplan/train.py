@@ -270,6 +270,8 @@ def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
             x, y = _predictor_xy(tr)
             xv, yv = _predictor_xy(va)
             model, hist = fit(kind, x, y, xv, yv, config, log)
+            model = model.replace(config=dataclasses.replace(
+                model.config, height_range=networks.height_range(described)))
             m = predictor_metrics(model, xv, yv)
         m["train_seconds"] = time.perf_counter() - t0
         metrics[kind] = m

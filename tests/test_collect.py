@@ -4,6 +4,7 @@ One tiny collection config (2 environments x 2 transitions per round, 3 rounds) 
 once for the module and shared by the resume test and the training tests.
 """
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -149,6 +150,11 @@ def test_training_writes_checkpoints_and_metrics(trained):
                                raw[:, 22:].reshape(5, 4, 3), atol=1e-6)
     assert not jnp.allclose(networks.predict_transition(pred, state, feet, targets, above)[1],
                             res_bumpy)
+    assert pred.config.height_range > 0                  # TINY plans have target heights
+    # A level-field model (height_range 0) takes the contacts to lie on the ground.
+    level = pred.replace(config=dataclasses.replace(pred.config, height_range=0.0))
+    np.testing.assert_allclose(networks.predict_transition(level, state, feet, targets, above)[1],
+                               res_bumpy, atol=1e-6)
 
 
 def test_training_on_a_union_of_datasets(collected, tmp_path):
