@@ -18,13 +18,14 @@ U(-0.10, 0.45) m forward and U(-0.25, 0.25) m lateral per transition, per-foot o
 U(-0.08, 0.08) m per axis, target heights U(-0.04, 0.04) m; trot: wider (see ``PLANS``). The
 label balance is printed in the closing summary and measured in BENCHMARKS.md.
 
-The predictor's data (``--height 0``): on flat ground a target height is never reached (the
-foot lands on the ground), so those transitions teach the residual of missing a height, which
-never happens on stones, where every target lies on a stone top. The shipped predictors are
-trained on a level field (commanded heights 0, the same other ranges); measured on 50 verified
-stone plans (jump, ratio 0.50, ``benchmarks.terrain --sections adjustment``) the adjustment
-then cuts the contact error 0.24 -> 0.18 cm, while a predictor trained on the +-4 cm data
-raised it to 0.32 cm.
+The predictor's data: on flat ground a commanded target height is never reached (the foot
+lands on the ground), so the default plans teach the residual of missing a height, which never
+happens on stones, where every target lies on a stone top; a level field (``--height 0``:
+commanded heights 0, the same other ranges) teaches targets on the ground. A predictor trained
+on the +-4 cm data alone raised the contact error on 50 verified stone plans (jump, ratio 0.50,
+``benchmarks.terrain --sections adjustment``) to 0.32 cm from 0.24; the shipped jump predictor
+learns from both kinds and is told how far a target floats (``networks.predict_transition``),
+the trot's from a level field only (README, Results).
 
     python -m mjxplan.collect --gait jump --transitions 3000 --num-envs 64 --out data/jump_small
 """
