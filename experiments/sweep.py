@@ -101,7 +101,9 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
     for r in read_rows(csv_path):
         done.setdefault(row_key(r), set()).add(int(r["env_seed"]))
     device = jax.devices()[0].device_kind
-    batch = batch_envs or (1 if jax.default_backend() == "cpu" else 128)
+    # One compiled size for every cell (a resumed cell with few seeds left reuses it); no
+    # larger than the seeds asked for (100 seeds in a 128 batch would simulate 28 repeats).
+    batch = min(batch_envs or (1 if jax.default_backend() == "cpu" else 128), len(seeds))
     planners: dict[tuple[str, bool], search_lib.Planner] = {}
     total = 0
     for cell in cells:
