@@ -407,8 +407,7 @@ class Planner:
             return 0.0
         t0 = time.perf_counter()
         self._compiled.verify = self._compiled_verify(terrain, None)
-        self.start_state(terrain)                       # compiles the start pose
-        return self._compile_scoring(t0)
+        return self._compile_rest(t0, terrain)
 
     def _compiled_verify(self, terrain: terrain_lib.Terrain, num_envs: int | None):
         """AOT-compiled verification of ``max_candidates`` plans on ``terrain`` (``num_envs``
@@ -428,9 +427,10 @@ class Planner:
         return lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
                                         jnp.asarray(n, jnp.int32))
 
-    def _compile_scoring(self, t0: float) -> float:
-        """Compiles the learned scoring for the usual successor-batch sizes (once), adds the
-        seconds since ``t0`` to ``compile_seconds`` and returns them."""
+    def _compile_rest(self, t0: float, terrain: terrain_lib.Terrain) -> float:
+        """Compiles the start pose and the learned scoring for the usual successor-batch sizes
+        (once), adds the seconds since ``t0`` to ``compile_seconds`` and returns them."""
+        self.start_state(terrain)
         c = self._compiled
         if self._score is not None and not c.score_ready:
             st, pos = jnp.zeros(22), jnp.zeros(3)
@@ -536,8 +536,7 @@ class Planner:
         t0 = time.perf_counter()
         c.verify_many = self._compiled_verify(terrain, num_envs)
         c.many_envs = num_envs
-        self.start_state(terrain)                       # compiles the start pose
-        return self._compile_scoring(t0)
+        return self._compile_rest(t0, terrain)
 
     def _search_steps(self, terrain: terrain_lib.Terrain):
         """The search as a generator: yields verification requests (footholds [K, T, 4, 3],
