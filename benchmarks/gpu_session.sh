@@ -10,6 +10,8 @@
 #   verify  batched verification cost (64 plans vs 1)
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
 #           deadline, resumed from the committed CSVs in experiments/results (results.tar.gz: exp/)
+#   experiments  both at once until the deadline: six processes sharing the GPU (the sweep per
+#           gait and adjustment, the grid per gait), appending to the same CSVs in exp/
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
 #           8 and with 1 candidate per verification call
@@ -66,6 +68,19 @@ sweep)
 heuristics)
   timeout $(left) python3 -m experiments.heuristics --out $R/exp > $R/heuristics.txt 2>&1
   pack ;;
+experiments)
+  # no preallocation: six processes share the card's memory
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  T=$(left)
+  for g in jump trot; do
+    for m in kin,dyn kin+adjust,dyn+adjust; do
+      timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m --out $R/exp \
+        > $R/sweep_${g}_${m}.txt 2>&1 &
+    done
+    timeout $T python3 -m experiments.heuristics --gaits $g --out $R/exp > $R/heuristics_$g.txt 2>&1 &
+  done
+  while [ -n "$(jobs -r)" ]; do sleep 20; pack; done
+  wait; pack ;;
 search)
   B="python3 -m benchmarks.search --out /tmp/sb"
   timeout 240 $B --seeds 0-99 --variants jump:0.5:dyn:adjust:0.2:0.4 > $R/search_0-99.txt 2>&1

@@ -83,9 +83,11 @@ def main(argv=None) -> int:
     csv_path = out / "heuristics.csv"
     if not args.table_only:
         cli.enable_compilation_cache()
+        sweep.stop_on_sigterm()
         cells = [sweep.Cell(g, ratio, args.method, a, b)
                  for g in gaits for a in alphas for b in betas]
-        n = sweep.run(cells, seeds, csv_path, args.batch_envs, args.max_iterations)
+        n = sweep.run(cells, seeds, csv_path, args.batch_envs, args.max_iterations,
+                      args.max_candidates)
         print(f"{n} searches run; results in {csv_path}")
     text = table(csv_path, set(seeds), ratio, args.method)
     (out / "heuristics.md").write_text(text)

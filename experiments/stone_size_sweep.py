@@ -5,7 +5,7 @@
     python -m experiments.stone_size_sweep --plot-only        # figure and table from the CSV
 
 Writes ``OUT/stone_size_sweep.csv`` (one row per search; a rerun skips the rows present),
-``OUT/stone_size_sweep_runs.csv`` (process time per cell and machine),
+``OUT/stone_size_sweep_runs.csv`` (process time per run of a gait and adjustment),
 ``OUT/stone_size_sweep.png`` (success rate, verification rollouts, search time and contact
 error against stone side, both gaits) and ``OUT/stone_size_sweep.md`` (the table). Rollouts,
 time and contact error are means over the successful searches (``experiments.sweep``).
@@ -90,8 +90,9 @@ def main(argv=None) -> int:
     csv_path = out / "stone_size_sweep.csv"
     if not args.plot_only:
         cli.enable_compilation_cache()
+        sweep.stop_on_sigterm()
         n = sweep.run(cells(gaits, ratios, methods), seeds, csv_path, args.batch_envs,
-                      args.max_iterations)
+                      args.max_iterations, args.max_candidates)
         print(f"{n} searches run; results in {csv_path}")
     print(report(csv_path, set(seeds), out))
     return 0

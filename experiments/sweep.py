@@ -2,11 +2,12 @@
 and summarising it.
 
 A *cell* is one search setting (gait, stone size ratio, method, adjustment, alpha, beta). ``run``
-searches every (cell, seed) not yet in the CSV, batched across seeds (``Planner.search_many``)
-and with one compilation per gait and adjustment (``Planner.variant``), and appends one row per
-search as it ends, so an interrupted sweep keeps every finished search and a rerun does the
-rest. Each cell's process time (compilation included) goes to a ``*_runs.csv`` beside it, so the
-whole sweep's wall time adds up across resumed runs and machines.
+searches every (cell, seed) not yet in the CSV, the cells of one gait and adjustment together:
+one compilation (``Planner.variant``) and one lock-step batch across cells and seeds
+(``Planner.search_many``). It appends one row per search as it ends, so an interrupted sweep
+keeps every finished search and a rerun does the rest; several processes may fill one CSV.
+Each group's process time (compilation included) goes to a ``*_runs.csv`` beside it, so the
+sweep's wall time adds up across resumed runs, concurrent processes and machines.
 
 Summary statistics follow the paper: success rate over all searches; verification rollouts
 ("#NMPC calls"), search time, iterations and contact error are means over the successful
@@ -18,7 +19,10 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime
+import fcntl
 import math
+import signal
+import sys
 import time
 from pathlib import Path
 from typing import Callable, Iterable
@@ -35,8 +39,11 @@ from mjxplan import terrain as terrain_lib
 FIELDS = ("gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha", "beta",
           "env_seed", "success", "iterations", "verification_rollouts", "verification_calls",
           "wall_seconds", "contact_error_cm", "device")
-RUN_FIELDS = ("date", "machine", "commit", "gait", "size_ratio", "method", "alpha", "beta",
-              "searches", "process_seconds", "compile_seconds")
+DATE_FORMAT = "%Y-%m-%d %H:%M:%S"           # UTC, when a group's run ended
+#: One row per run of a group of cells (one gait and adjustment, searched together).
+RUN_FIELDS = ("date", "machine", "commit", "gait", "adjust", "size_ratios", "methods",
+              "alpha_beta", "searches", "batch_envs", "max_candidates", "process_seconds",
+              "compile_seconds")
 #: Method labels of the paper's figure: pruning, with or without target adjustment.
 METHODS = {"kin": ("kin", False), "kin+adjust": ("kin", True), "dyn": ("dyn", False),
            "dyn+adjust": ("dyn", True)}
@@ -81,12 +88,18 @@ def read_rows(path: Path) -> list[dict]:
 
 
 def _append(path: Path, fields: tuple[str, ...], row: list) -> None:
-    new = not path.exists()
+    """Appends one row (and the header to a new file) under an exclusive lock, so several
+    processes (one per gait and adjustment, say) can fill the same CSV."""
     with path.open("a", newline="") as f:
-        w = csv.writer(f)
-        if new:
-            w.writerow(fields)
-        w.writerow(row)
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            w = csv.writer(f)
+            if f.seek(0, 2) == 0:
+                w.writerow(fields)
+            w.writerow(row)
+            f.flush()
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def runs_path(csv_path: Path) -> Path:
@@ -94,35 +107,46 @@ def runs_path(csv_path: Path) -> Path:
 
 
 def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int | None = None,
-        max_iterations: int = 10000, progress: Callable[[str], None] = print) -> int:
-    """Searches every (cell, seed) missing from ``csv_path``; returns the number run."""
+        max_iterations: int = 10000, max_candidates: int = 1,
+        progress: Callable[[str], None] = print) -> int:
+    """Searches every (cell, seed) missing from ``csv_path``; returns the number run.
+
+    Cells of one gait and adjustment share one planner (compiled once) and, with
+    ``batch_envs`` > 1 (default 1 on a CPU, 1024 on an accelerator), run together in lock step
+    (``Planner.search_many``) up to ``batch_envs`` searches at once, so one verification call
+    serves many cells and seeds. ``max_candidates`` plans per search and call (default 1, as
+    the paper verifies one candidate at a time: rollouts then count its NMPC calls).
+    """
     csv_path.parent.mkdir(parents=True, exist_ok=True)
     done: dict[tuple, set[int]] = {}
     for r in read_rows(csv_path):
         done.setdefault(row_key(r), set()).add(int(r["env_seed"]))
     device = jax.devices()[0].device_kind
-    # One compiled size for every cell (a resumed cell with few seeds left reuses it); no
-    # larger than the seeds asked for (100 seeds in a 128 batch would simulate 28 repeats).
-    batch = min(batch_envs or (1 if jax.default_backend() == "cpu" else 128), len(seeds))
-    planners: dict[tuple[str, bool], search_lib.Planner] = {}
-    total = 0
+    groups: dict[tuple[str, bool], list[tuple[Cell, int]]] = {}
     for cell in cells:
-        todo = [s for s in seeds if s not in done.get(cell.key(), set())]
-        if not todo:
-            continue
-        base = planners.get((cell.gait, cell.adjust))
-        if base is None:
-            base = planners[(cell.gait, cell.adjust)] = search_lib.Planner(
-                search_lib.SearchConfig(gait=cell.gait, method="dyn", adjust=cell.adjust,
-                                        max_iterations=max_iterations))
-        planner = base.variant(method=cell.pruning, alpha=cell.alpha, beta=cell.beta)
-        t0, compile0 = time.perf_counter(), planner.compile_seconds
-        side = 100 * cell.size_ratio * terrain_lib.TerrainConfig().base_side
-        found = 0
+        for s in seeds:
+            if s not in done.get(cell.key(), set()):
+                groups.setdefault((cell.gait, cell.adjust), []).append((cell, s))
+    total = 0
+    for (gait, adjust), jobs in groups.items():
+        batch = min(batch_envs or (1 if jax.default_backend() == "cpu" else 1024), len(jobs))
+        planner = search_lib.Planner(search_lib.SearchConfig(
+            gait=gait, method="dyn", adjust=adjust, max_iterations=max_iterations,
+            max_candidates=max_candidates))
+        variants = {}
+        for cell, _ in jobs:
+            if cell not in variants:
+                variants[cell] = planner.variant(method=cell.pruning, alpha=cell.alpha,
+                                                 beta=cell.beta)
+        t0 = time.perf_counter()
+        found: dict[Cell, list[int]] = {}
 
-        def write(seed: int, r: search_lib.SearchResult) -> None:
-            nonlocal found
-            found += r.success
+        def write(job: tuple[Cell, int], r: search_lib.SearchResult) -> None:
+            cell, seed = job
+            f = found.setdefault(cell, [0, 0])
+            f[0] += r.success
+            f[1] += 1
+            side = 100 * cell.size_ratio * terrain_lib.TerrainConfig().base_side
             err = "" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.3f}"
             _append(csv_path, FIELDS, [*cell.key()[:2], f"{side:.2f}", cell.method,
                                        str(cell.adjust), *cell.key()[3:], seed, int(r.success),
@@ -130,22 +154,31 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
                                        r.verification_calls, f"{r.wall_seconds:.3f}", err,
                                        device])
 
-        for lo in range(0, len(todo), batch):
-            chunk = todo[lo:lo + batch]
-            terrains = [terrain_lib.from_seed(s, cell.size_ratio) for s in chunk]
+        terrains = [terrain_lib.from_seed(s, cell.size_ratio) for cell, s in jobs]
+        try:
             if batch == 1:
-                write(chunk[0], planner.search(terrains[0]))
+                for job, t in zip(jobs, terrains):
+                    write(job, variants[job[0]].search(t))
             else:
-                planner.compile_many(terrains[0], batch)
-                planner.search_many(terrains, on_result=lambda i, r, c=chunk: write(c[i], r))
-        seconds = time.perf_counter() - t0
-        total += len(todo)
-        _append(runs_path(csv_path), RUN_FIELDS, [
-            datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"),
-            common.machine(), common.commit(), *cell.key()[:3], *cell.key()[3:], len(todo),
-            f"{seconds:.1f}", f"{planner.compile_seconds - compile0:.1f}"])
-        progress(f"{cell.gait} {cell.method} ratio {cell.size_ratio:g} alpha {cell.alpha:g} "
-                 f"beta {cell.beta:g}: {found} / {len(todo)} found, {seconds:.0f} s")
+                planner.compile_lock_step(terrains[0], batch)
+                planner.search_many(terrains, on_result=lambda i, r: write(jobs[i], r),
+                                    variants=[variants[c] for c, _ in jobs])
+        finally:                    # also when stopped (SIGTERM: see stop_on_sigterm)
+            seconds = time.perf_counter() - t0
+            searches = sum(n for _, n in found.values())
+            total += searches
+            _append(runs_path(csv_path), RUN_FIELDS, [
+                datetime.datetime.now(datetime.timezone.utc).strftime(DATE_FORMAT),
+                common.machine(), common.commit(), gait, str(adjust),
+                " ".join(sorted({f"{c.size_ratio:g}" for c in variants})),
+                " ".join(sorted({c.method for c in variants})),
+                " ".join(sorted({f"{c.alpha:g}/{c.beta:g}" for c in variants})), searches,
+                batch, max_candidates, f"{seconds:.1f}", f"{planner.compile_seconds:.1f}"])
+        for cell, (ok, n) in found.items():
+            progress(f"{cell.gait} {cell.method} ratio {cell.size_ratio:g} alpha "
+                     f"{cell.alpha:g} beta {cell.beta:g}: {ok} / {n} found")
+        progress(f"{gait} adjust {adjust}: {searches} searches, {batch} at once, "
+                 f"{seconds:.0f} s ({planner.compile_seconds:.0f} s compiling)")
     return total
 
 
@@ -176,10 +209,33 @@ def summarize(rows: list[dict], seeds: set[int] | None = None) -> dict[tuple, Su
 
 
 def sweep_seconds(csv_path: Path) -> tuple[float, list[str]]:
-    """Total process seconds of the runs that filled ``csv_path`` and their machines."""
+    """Wall seconds of the runs that filled ``csv_path`` (runs that overlapped in time, as
+    concurrent processes do, count once) and their machines."""
     runs = read_rows(runs_path(csv_path))
     machines = sorted({r["machine"] for r in runs})
-    return sum(float(r["process_seconds"]) for r in runs), machines
+    spans = []
+    for r in runs:
+        end = None
+        for fmt in (DATE_FORMAT, "%Y-%m-%d %H:%M"):      # older rows: minutes
+            try:
+                end = datetime.datetime.strptime(r["date"], fmt).timestamp()
+                break
+            except ValueError:
+                pass
+        secs = float(r["process_seconds"])
+        spans.append((end - secs, end) if end is not None and len(r["date"]) > 16 else None)
+    total = sum(float(r["process_seconds"]) for r, sp in zip(runs, spans) if sp is None)
+    last = -math.inf
+    for lo, hi in sorted(sp for sp in spans if sp is not None):
+        total += max(0.0, hi - max(lo, last))
+        last = max(last, hi)
+    return total, machines
+
+
+def stop_on_sigterm() -> None:
+    """Turns SIGTERM (``timeout``, a batch scheduler) into SystemExit, so a stopped run still
+    records its time in the runs CSV (the rows of finished searches are written already)."""
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
 
 
 def add_common_arguments(p: cli.Parser) -> None:
@@ -187,8 +243,11 @@ def add_common_arguments(p: cli.Parser) -> None:
     p.add_argument("--seeds", default="0-99", help="environment seeds (default %(default)s)")
     p.add_argument("--gaits", default="jump,trot")
     p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
-                   help="seeds searched in lock step (default: 1 on a CPU, 128 on an "
+                   help="searches in lock step (default: 1 on a CPU, 1024 on an "
                         "accelerator)")
+    p.add_argument("--max-candidates", type=cli.integer("--max-candidates", True), default=1,
+                   help="plans per search in one verification call (default %(default)s, "
+                        "as the paper: rollouts then count its NMPC calls)")
     p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
                    default=search_lib.SearchConfig().max_iterations)
     p.add_argument("--out", default="experiments/results", help="directory of the results")

@@ -37,6 +37,7 @@ Shape legend: ``S`` stones, ``M`` successors, ``T`` transitions, ``4`` feet.
 from __future__ import annotations
 
 import argparse
+import collections
 import copy
 import dataclasses
 import math
@@ -337,8 +338,8 @@ class SearchResult:
 class _Compiled:
     """A planner's compiled functions (mutable; ``Planner.variant`` copies share it)."""
     verify: Any = None              # fn(terrain, footholds [K, T, 4, 3], n) -> Verification
-    verify_many: Any = None         # the same over many_envs terrains x K plans
-    many_envs: int = 0
+    # batch size E -> the same over E terrains x K plans
+    verify_many: dict = dataclasses.field(default_factory=dict)
     score_ready: bool = False
     seconds: float = 0.0
 
@@ -478,65 +479,91 @@ class Planner:
         result.wall_seconds = time.perf_counter() - t0 - compile_s
         return result
 
-    def search_many(self, terrains: list[terrain_lib.Terrain],
-                    on_result=None) -> list[SearchResult]:
-        """Searches every terrain of ``terrains`` (same stone count) in lock step: each round,
-        every unfinished search runs until it asks for a verification, and all their
-        candidates are verified in one batched call over the terrains (``compile_many``).
+    def search_many(self, terrains: list[terrain_lib.Terrain], on_result=None,
+                    variants: list["Planner"] | None = None) -> list[SearchResult]:
+        """Searches every terrain of ``terrains`` (same stone count) in lock step, as many at
+        once as the largest compiled batch (``compile_many``; compiled for all of them when
+        none is): each round, every live search runs until it asks for a verification, and
+        all their candidates are verified in one call, of the smallest compiled batch that
+        holds them. As a search ends, the next terrain takes its place in the same round.
 
-        ``on_result(index, result)`` is called as each search ends. A result's wall time is
-        its own search time plus the whole duration of every verification call it took part
-        in (compilation apart).
+        ``variants[i]`` (optional) searches terrain i: a ``variant()`` of this planner (its
+        method, alpha, beta, budget), so cells of a sweep share the calls. ``on_result(index,
+        result)`` is called as each search ends. A result's wall time is its own search time
+        plus the whole duration of every verification call it took part in (compilation
+        apart).
         """
-        results: list[SearchResult | None] = [None] * len(terrains)
+        variants = variants or [self] * len(terrains)
+        if len(variants) != len(terrains) or any(
+                v._compiled is not self._compiled for v in variants):
+            raise ValueError("search_many needs one variant() of this planner per terrain")
         c = self._compiled
-        if c.many_envs < len(terrains):
+        if not c.verify_many:
             self.compile_many(terrains[0], len(terrains))
+        sizes = sorted(c.verify_many)
         k = self.config.max_candidates
-        live = {}
+        results: list[SearchResult | None] = [None] * len(terrains)
         own = [0.0] * len(terrains)
-        for i, t in enumerate(terrains):
-            live[i] = (self._search_steps(t), None)
-        while live:
-            requests = {}
-            for i, (steps, reply) in list(live.items()):
+        steps: dict[int, Any] = {}
+        queue = collections.deque(range(len(terrains)))
+        replies: dict[int, Any] = {}
+        while True:
+            requests: dict[int, tuple] = {}
+
+            def advance(i: int, reply) -> None:
                 t0 = time.perf_counter()
                 try:
-                    requests[i] = next(steps) if reply is None else steps.send(reply)
+                    requests[i] = next(steps[i]) if reply is None else steps[i].send(reply)
+                    own[i] += time.perf_counter() - t0
                 except StopIteration as stop:
+                    own[i] += time.perf_counter() - t0
                     results[i] = stop.value
-                    del live[i]
-                own[i] += time.perf_counter() - t0
-                if results[i] is not None:
                     results[i].wall_seconds = own[i]
+                    del steps[i]
                     if on_result is not None:
                         on_result(i, results[i])
+
+            for i, reply in replies.items():
+                advance(i, reply)
+            while queue and len(requests) < sizes[-1]:
+                i = queue.popleft()
+                steps[i] = variants[i]._search_steps(terrains[i])
+                advance(i, None)
             if not requests:
                 break
             order = list(requests)
-            fill = [order[j % len(order)] for j in range(c.many_envs)]
+            size = next(s for s in sizes if s >= len(order))
+            fill = [order[j % len(order)] for j in range(size)]
             plans = np.concatenate([requests[i][0] for i in fill])          # [E * K, T, 4, 3]
             tb = jax.tree.map(lambda *x: np.repeat(np.stack(x), k, axis=0),
                               *[terrains[i] for i in fill])
             n = max(requests[i][1] for i in order)
             t0 = time.perf_counter()
-            v = jax.tree.map(np.asarray, c.verify_many(tb, plans, n))
+            v = jax.tree.map(np.asarray, c.verify_many[size](tb, plans, n))
             dt = time.perf_counter() - t0
+            replies = {}
             for slot, i in enumerate(order):
                 own[i] += dt
-                live[i] = (live[i][0], jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v))
+                replies[i] = jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v)
         return results
 
     def compile_many(self, terrain: terrain_lib.Terrain, num_envs: int) -> float:
-        """Compiles the verification of ``num_envs`` terrains x ``max_candidates`` plans
-        (``search_many`` of up to ``num_envs`` terrains); returns the seconds (0 when done)."""
+        """Compiles the verification of ``num_envs`` terrains x ``max_candidates`` plans, one
+        of ``search_many``'s batch sizes (the largest is how many searches run at once);
+        returns the seconds (0 when that size is compiled)."""
         c = self._compiled
-        if c.many_envs == num_envs:
+        if num_envs in c.verify_many:
             return 0.0
         t0 = time.perf_counter()
-        c.verify_many = self._compiled_verify(terrain, num_envs)
-        c.many_envs = num_envs
+        c.verify_many[num_envs] = self._compiled_verify(terrain, num_envs)
         return self._compile_rest(t0, terrain)
+
+    def compile_lock_step(self, terrain: terrain_lib.Terrain, num_envs: int) -> float:
+        """``compile_many`` for ``num_envs`` searches at once and, from 32 on, for a tail of
+        about a sixteenth of them: the last rounds of a lock-step run, when few searches are
+        left, then cost a small call rather than a full one. Returns the seconds."""
+        sizes = {num_envs} | ({-(-num_envs // 16)} if num_envs >= 32 else set())
+        return sum(self.compile_many(terrain, n) for n in sorted(sizes, reverse=True))
 
     def _search_steps(self, terrain: terrain_lib.Terrain):
         """The search as a generator: yields verification requests (footholds [K, T, 4, 3],
@@ -931,13 +958,11 @@ def main(argv: list[str] | None = None, summary: dict | None = None) -> int:
             r = planner.search(terrain)
             report(seed, terrain, r, planner.compile_seconds - before)
     else:
-        for lo in range(0, len(todo), batch):
-            chunk = todo[lo:lo + batch]
-            before = planner.compile_seconds
-            planner.compile_many(chunk[0][1], min(batch, len(todo)))
-            compile_s = planner.compile_seconds - before
-            planner.search_many([t for _, t in chunk], on_result=lambda i, r: report(
-                chunk[i][0], chunk[i][1], r, compile_s if i == 0 else 0.0))
+        before = planner.compile_seconds
+        planner.compile_lock_step(todo[0][1], min(batch, len(todo)))
+        compile_s = planner.compile_seconds - before
+        planner.search_many([t for _, t in todo], on_result=lambda i, r: report(
+            todo[i][0], todo[i][1], r, compile_s if i == 0 else 0.0))
     total = time.perf_counter() - t_start - planner.compile_seconds
     if summary is not None:
         summary.update(seconds=total, compile_seconds=planner.compile_seconds,

@@ -52,3 +52,16 @@ def test_bad_arguments_one_line_error(main, args, expect, tmp_path, capsys):
     assert main([*args, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert expect in err and len(err.splitlines()) == 1
+
+
+def test_sweep_time_counts_concurrent_runs_once(tmp_path):
+    """Runs that overlap in time (processes filling one CSV together) count once; the
+    older minute-stamped rows add up."""
+    path = tmp_path / "s.csv"
+    runs = sweep.runs_path(path)
+    for date, secs in (("2026-12-13 10:00:00", 100), ("2026-12-13 10:00:30", 60),
+                       ("2026-12-13 10:05:00", 10), ("2026-12-13 09:00", 7)):
+        sweep._append(runs, sweep.RUN_FIELDS, [date, "gpu", "abc", "jump", "True", "0.5",
+                                               "dyn", "0/0", 1, 1, 1, secs, 0])
+    seconds, machines = sweep.sweep_seconds(path)
+    assert seconds == 100 + 30 + 10 + 7 and machines == ["gpu"]

@@ -117,16 +117,24 @@ def test_unreachable_goal_ends_without_a_plan(planner):
 
 def test_search_many_matches_one_by_one(planner):
     """Lock-step searches with batched verification across terrains give the one-by-one
-    results (plan found where it exists, none where the goal is out of reach)."""
+    results (plan found where it exists, none where the goal is out of reach), with more
+    terrains than run at once (2: the next takes a finished one's place), a smaller batch for
+    the last round (1) and a variant per terrain."""
     near, far = (terrain_lib.from_json(_one_step_terrain(f)) for f in (0.0, 1.0))
+    for size in (2, 1):
+        planner.compile_many(near, size)
+    other = planner.variant(max_iterations=150)
     seen = []
-    many = planner.search_many([near, far, near], on_result=lambda i, r: seen.append(i))
-    assert sorted(seen) == [0, 1, 2]
-    for r in (many[0], many[2]):
+    many = planner.search_many([near, far, near, near], on_result=lambda i, r: seen.append(i),
+                               variants=[planner, other, other, planner])
+    assert sorted(seen) == [0, 1, 2, 3]
+    for r in (many[0], many[2], many[3]):
         assert r.success and r.verification_rollouts == 1
         np.testing.assert_array_equal(r.plan, [GOAL])
         assert r.contact_error < 0.02
     assert not many[1].success and many[1].verification_rollouts == 0
+    with pytest.raises(ValueError, match="variant"):
+        planner.search_many([near], variants=[search_lib.Planner(CFG)])
 
 
 def test_variant_shares_compiled_functions(planner):
