@@ -20,7 +20,8 @@
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
 cp experiments/results/*.csv $R/exp/ 2>/dev/null
-pack() { tar czf $OUT/results.tar.gz -C $R .; }
+# written aside and moved, so a call stopped mid-pack still returns the last whole archive
+pack() { tar czf $OUT/.results.tmp -C $R . && mv $OUT/.results.tmp $OUT/results.tar.gz; }
 # seconds left before DEADLINE (default 570 s after the start: the device call's limit is 600)
 left() { echo $(( ${DEADLINE:-570} - SECONDS )); }
 nvidia-smi -L | tee $R/gpu.txt
