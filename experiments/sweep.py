@@ -194,10 +194,14 @@ class Summary:
 
 
 def summarize(rows: list[dict], seeds: set[int] | None = None) -> dict[tuple, Summary]:
-    """Per cell key (gait, ratio, method, alpha, beta) -> Summary, over ``seeds`` (all)."""
+    """Per cell key (gait, ratio, method, alpha, beta) -> Summary, over ``seeds`` (all); a
+    (cell, seed) present twice (two processes that overlapped) counts once."""
     groups: dict[tuple, list[dict]] = {}
+    seen = set()
     for r in rows:
-        if seeds is None or int(r["env_seed"]) in seeds:
+        seed = int(r["env_seed"])
+        if (seeds is None or seed in seeds) and (row_key(r), seed) not in seen:
+            seen.add((row_key(r), seed))        # a search run twice counts once (the first)
             groups.setdefault(row_key(r), []).append(r)
     out = {}
     for key, rs in groups.items():

@@ -25,6 +25,8 @@ def test_summary_means_are_over_successful_searches(tmp_path):
     assert s.searches == 3 and math.isclose(s.success_pct, 200 / 3)
     assert s.rollouts == 2 and s.seconds == 2 and math.isclose(s.contact_error_cm, 0.3)
     assert sweep.summarize(sweep.read_rows(path), seeds={2})[cell.key()].success_pct == 0
+    _rows(path, cell, [(1, False, 7, 9.0, "")])            # seed 1 again: the first row counts
+    assert sweep.summarize(sweep.read_rows(path))[cell.key()] == s
     assert cell.pruning == "dyn" and cell.adjust
 
 
