@@ -62,7 +62,8 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
             if ab in paper:
                 lines.append(_row(f"{name} (paper)", paper[ab]))
     seconds, machines = sweep.sweep_seconds(csv_path)
-    lines += ["", f"Grid process time {seconds / 60:.1f} min in total ({'; '.join(machines)})."]
+    lines += ["", f"Grid wall time {seconds / 60:.1f} min in total, compilation included "
+                  f"({'; '.join(machines)})."]
     return "\n".join(lines) + "\n"
 
 

@@ -58,7 +58,8 @@ def report(csv_path: Path, seeds: set[int], out: Path) -> str:
         for k in METRICS:
             c[k].append(getattr(s, k))
     seconds, machines = sweep.sweep_seconds(csv_path)
-    text = "\n".join(lines) + (f"\n\nSweep process time {seconds / 60:.1f} min in total "
+    text = "\n".join(lines) + (f"\n\nSweep wall time {seconds / 60:.1f} min in total, "
+                               "compilation included "
                                f"({'; '.join(machines)}).\n")
     (out / "stone_size_sweep.md").write_text(text)
     paper = {f"paper {g} dyn+adjust (Table 2)": dict(
