@@ -318,7 +318,8 @@ def sweep_png(path: str | os.PathLike, curves: Mapping[tuple[str, str], Mapping[
         ax.set_xlabel("stone side (cm)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[-1].legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=7, frameon=False)
+    axes[-1].legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=7, frameon=False,
+                   handlelength=4)     # long enough to show the trot's dashes
     if title:
         fig.suptitle(title, fontsize=10)
     return _save(fig, path)
