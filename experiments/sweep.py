@@ -217,20 +217,16 @@ def sweep_seconds(csv_path: Path) -> tuple[float, list[str]]:
     concurrent processes do, count once) and their machines."""
     runs = read_rows(runs_path(csv_path))
     machines = sorted({r["machine"] for r in runs})
-    spans = []
+    total, spans = 0.0, []
     for r in runs:
-        end = None
-        for fmt in (DATE_FORMAT, "%Y-%m-%d %H:%M"):      # older rows: minutes
-            try:
-                end = datetime.datetime.strptime(r["date"], fmt).timestamp()
-                break
-            except ValueError:
-                pass
         secs = float(r["process_seconds"])
-        spans.append((end - secs, end) if end is not None and len(r["date"]) > 16 else None)
-    total = sum(float(r["process_seconds"]) for r, sp in zip(runs, spans) if sp is None)
+        try:
+            end = datetime.datetime.strptime(r["date"], DATE_FORMAT).timestamp()
+            spans.append((end - secs, end))
+        except ValueError:              # older rows, stamped to the minute: added as they are
+            total += secs
     last = -math.inf
-    for lo, hi in sorted(sp for sp in spans if sp is not None):
+    for lo, hi in sorted(spans):
         total += max(0.0, hi - max(lo, last))
         last = max(last, hi)
     return total, machines

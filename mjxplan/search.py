@@ -507,22 +507,23 @@ class Planner:
         steps: dict[int, Any] = {}
         queue = collections.deque(range(len(terrains)))
         replies: dict[int, Any] = {}
+        requests: dict[int, tuple] = {}     # this round's, filled by advance
+
+        def advance(i: int, reply) -> None:
+            t0 = time.perf_counter()
+            try:
+                requests[i] = next(steps[i]) if reply is None else steps[i].send(reply)
+                own[i] += time.perf_counter() - t0
+            except StopIteration as stop:
+                own[i] += time.perf_counter() - t0
+                results[i] = stop.value
+                results[i].wall_seconds = own[i]
+                del steps[i]
+                if on_result is not None:
+                    on_result(i, results[i])
+
         while True:
-            requests: dict[int, tuple] = {}
-
-            def advance(i: int, reply) -> None:
-                t0 = time.perf_counter()
-                try:
-                    requests[i] = next(steps[i]) if reply is None else steps[i].send(reply)
-                    own[i] += time.perf_counter() - t0
-                except StopIteration as stop:
-                    own[i] += time.perf_counter() - t0
-                    results[i] = stop.value
-                    results[i].wall_seconds = own[i]
-                    del steps[i]
-                    if on_result is not None:
-                        on_result(i, results[i])
-
+            requests.clear()
             for i, reply in replies.items():
                 advance(i, reply)
             while queue and len(requests) < sizes[-1]:
