@@ -9,7 +9,8 @@
 #   throughput  controller throughput (jump, batch 16384)
 #   verify  batched verification cost (64 plans vs 1)
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
-#           deadline, resumed from the committed CSVs in experiments/results (results.tar.gz: exp/)
+#           deadline, resumed from the committed CSVs in experiments/results/gpu
+#           (results.tar.gz: exp/); EXP_ARGS adds options (say --max-rollouts 32)
 #   experiments  both at once until the deadline: six processes sharing the GPU (the sweep per
 #           gait and adjustment, the grid per gait), appending to the same CSVs in exp/
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
@@ -19,7 +20,7 @@
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
-cp experiments/results/*.csv $R/exp/ 2>/dev/null
+cp experiments/results/gpu/*.csv $R/exp/ 2>/dev/null
 # written aside and moved, so a call stopped mid-pack still returns the last whole archive
 pack() { tar czf $OUT/.results.tmp -C $R . && mv $OUT/.results.tmp $OUT/results.tar.gz; }
 # seconds left before DEADLINE (default 570 s after the start: the device call's limit is 600)
@@ -64,10 +65,10 @@ throughput)
 verify)
   timeout ${VERIFY_S:-150} python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
 sweep)
-  timeout $(left) python3 -m experiments.stone_size_sweep --out $R/exp > $R/sweep.txt 2>&1
+  timeout $(left) python3 -m experiments.stone_size_sweep --out $R/exp $EXP_ARGS > $R/sweep.txt 2>&1
   pack ;;
 heuristics)
-  timeout $(left) python3 -m experiments.heuristics --out $R/exp > $R/heuristics.txt 2>&1
+  timeout $(left) python3 -m experiments.heuristics --out $R/exp $EXP_ARGS > $R/heuristics.txt 2>&1
   pack ;;
 experiments)
   # no preallocation: six processes share the card's memory
@@ -75,10 +76,10 @@ experiments)
   T=$(left)
   for g in jump trot; do
     for m in kin,dyn kin+adjust,dyn+adjust; do
-      timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m --out $R/exp \
+      timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m --out $R/exp $EXP_ARGS \
         > $R/sweep_${g}_${m}.txt 2>&1 &
     done
-    timeout $T python3 -m experiments.heuristics --gaits $g --out $R/exp > $R/heuristics_$g.txt 2>&1 &
+    timeout $T python3 -m experiments.heuristics --gaits $g --out $R/exp $EXP_ARGS > $R/heuristics_$g.txt 2>&1 &
   done
   while [ -n "$(jobs -r)" ]; do sleep 20; pack; done
   wait; pack ;;

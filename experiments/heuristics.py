@@ -63,7 +63,7 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
                 lines.append(_row(f"{name} (paper)", paper[ab]))
     seconds, machines = sweep.sweep_seconds(csv_path)
     lines += ["", f"Grid wall time {seconds / 60:.1f} min in total, compilation included "
-                  f"({'; '.join(machines)})."]
+                  f"({'; '.join(machines)}); {sweep.budget_text(csv_path)}."]
     return "\n".join(lines) + "\n"
 
 
@@ -88,7 +88,7 @@ def main(argv=None) -> int:
         cells = [sweep.Cell(g, ratio, args.method, a, b)
                  for g in gaits for a in alphas for b in betas]
         n = sweep.run(cells, seeds, csv_path, args.batch_envs, args.max_iterations,
-                      args.max_candidates)
+                      args.max_candidates, args.max_rollouts)
         print(f"{n} searches run; results in {csv_path}")
     text = table(csv_path, set(seeds), ratio, args.method)
     (out / "heuristics.md").write_text(text)

@@ -60,7 +60,8 @@ def report(csv_path: Path, seeds: set[int], out: Path) -> str:
     seconds, machines = sweep.sweep_seconds(csv_path)
     text = "\n".join(lines) + (f"\n\nSweep wall time {seconds / 60:.1f} min in total, "
                                "compilation included "
-                               f"({'; '.join(machines)}).\n")
+                               f"({'; '.join(machines)}); "
+                               f"{sweep.budget_text(csv_path)}.\n")
     (out / "stone_size_sweep.md").write_text(text)
     paper = {f"paper {g} dyn+adjust (Table 2)": dict(
         side_cm=[7.0], **dict(zip(("success_pct", "rollouts", "seconds", "iterations",
@@ -93,7 +94,7 @@ def main(argv=None) -> int:
         cli.enable_compilation_cache()
         sweep.stop_on_sigterm()
         n = sweep.run(cells(gaits, ratios, methods), seeds, csv_path, args.batch_envs,
-                      args.max_iterations, args.max_candidates)
+                      args.max_iterations, args.max_candidates, args.max_rollouts)
         print(f"{n} searches run; results in {csv_path}")
     print(report(csv_path, set(seeds), out))
     return 0

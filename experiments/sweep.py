@@ -43,7 +43,8 @@ DATE_FORMAT = "%Y-%m-%d %H:%M:%S"           # UTC, when a group's run ended
 #: One row per run of a group of cells (one gait and adjustment, searched together).
 RUN_FIELDS = ("date", "machine", "commit", "gait", "adjust", "size_ratios", "methods",
               "alpha_beta", "searches", "batch_envs", "max_candidates", "process_seconds",
-              "compile_seconds")
+              "compile_seconds", "max_rollouts")        # the last one added later: older
+                                                        # files' rows end before it
 #: Method labels of the paper's figure: pruning, with or without target adjustment.
 METHODS = {"kin": ("kin", False), "kin+adjust": ("kin", True), "dyn": ("dyn", False),
            "dyn+adjust": ("dyn", True)}
@@ -107,7 +108,7 @@ def runs_path(csv_path: Path) -> Path:
 
 
 def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int | None = None,
-        max_iterations: int = 10000, max_candidates: int = 1,
+        max_iterations: int = 10000, max_candidates: int = 1, max_rollouts: int | None = None,
         progress: Callable[[str], None] = print) -> int:
     """Searches every (cell, seed) missing from ``csv_path``; returns the number run.
 
@@ -115,7 +116,8 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
     ``batch_envs`` > 1 (default 1 on a CPU, 1024 on an accelerator), run together in lock step
     (``Planner.search_many``) up to ``batch_envs`` searches at once, so one verification call
     serves many cells and seeds. ``max_candidates`` plans per search and call (default 1, as
-    the paper verifies one candidate at a time: rollouts then count its NMPC calls).
+    the paper verifies one candidate at a time: rollouts then count its NMPC calls);
+    ``max_rollouts`` caps each search's verified plans (``SearchConfig.max_rollouts``).
     """
     csv_path.parent.mkdir(parents=True, exist_ok=True)
     done: dict[tuple, set[int]] = {}
@@ -132,7 +134,7 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
         batch = min(batch_envs or (1 if jax.default_backend() == "cpu" else 1024), len(jobs))
         planner = search_lib.Planner(search_lib.SearchConfig(
             gait=gait, method="dyn", adjust=adjust, max_iterations=max_iterations,
-            max_candidates=max_candidates))
+            max_rollouts=max_rollouts, max_candidates=max_candidates))
         variants = {}
         for cell, _ in jobs:
             if cell not in variants:
@@ -173,7 +175,8 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
                 " ".join(sorted({f"{c.size_ratio:g}" for c in variants})),
                 " ".join(sorted({c.method for c in variants})),
                 " ".join(sorted({f"{c.alpha:g}/{c.beta:g}" for c in variants})), searches,
-                batch, max_candidates, f"{seconds:.1f}", f"{planner.compile_seconds:.1f}"])
+                batch, max_candidates, f"{seconds:.1f}", f"{planner.compile_seconds:.1f}",
+                max_rollouts or ""])
         for cell, (ok, n) in found.items():
             progress(f"{cell.gait} {cell.method} ratio {cell.size_ratio:g} alpha "
                      f"{cell.alpha:g} beta {cell.beta:g}: {ok} / {n} found")
@@ -232,6 +235,14 @@ def sweep_seconds(csv_path: Path) -> tuple[float, list[str]]:
     return total, machines
 
 
+def budget_text(csv_path: Path) -> str:
+    """The verification budgets of the runs that filled ``csv_path``, in words."""
+    caps = sorted({r.get("max_rollouts") or "" for r in read_rows(runs_path(csv_path))},
+                  key=lambda c: (c == "", int(c or 0)))
+    words = [f"{c} rollouts" if c else "none" for c in caps]
+    return "verification budget per search: " + (" / ".join(words) or "none")
+
+
 def stop_on_sigterm() -> None:
     """Turns SIGTERM (``timeout``, a batch scheduler) into SystemExit, so a stopped run still
     records its time in the runs CSV (the rows of finished searches are written already)."""
@@ -250,6 +261,8 @@ def add_common_arguments(p: cli.Parser) -> None:
                         "as the paper: rollouts then count its NMPC calls)")
     p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
                    default=search_lib.SearchConfig().max_iterations)
+    p.add_argument("--max-rollouts", type=cli.integer("--max-rollouts", True), default=None,
+                   help="verification budget per search (default: no cap, as the paper)")
     p.add_argument("--out", default="experiments/results", help="directory of the results")
 
 

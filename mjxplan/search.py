@@ -77,6 +77,10 @@ class SearchConfig:
       adjust: learned target adjustment in the verification rollouts.
       alpha, beta: weights of h_safety and h_accuracy.
       max_iterations: iteration budget.
+      max_rollouts: verification budget: the search ends, unsolved, once this many plans
+        have been verified (None: no cap, the paper's setting). Verification is what costs on
+        an accelerator (about 2 s a call, whatever its size), so a cap bounds the searches
+        that would otherwise verify over a thousand plans in a row and fail.
       ucb_c: UCB exploration constant.
       n_sim: greedy simulation steps (see the module docstring for why 5).
       t_feasible: pruning threshold on sigmoid(logit / 5).
@@ -113,6 +117,7 @@ class SearchConfig:
     alpha: float = 0.0
     beta: float = 0.0
     max_iterations: int = 10000
+    max_rollouts: int | None = None
     ucb_c: float = 0.01
     n_sim: int = 5
     t_feasible: float = 0.65
@@ -380,7 +385,8 @@ class Planner:
 
     #: SearchConfig fields that only steer the Python search loop: ``variant`` may change
     #: them and keep the compiled verification and scoring.
-    SEARCH_ONLY_FIELDS = ("method", "alpha", "beta", "max_iterations", "ucb_c", "n_sim",
+    SEARCH_ONLY_FIELDS = ("method", "alpha", "beta", "max_iterations", "max_rollouts",
+                          "ucb_c", "n_sim",
                           "t_feasible", "reach_factor", "stance_tolerance", "min_width",
                           "min_length", "max_centroid_step", "iterations_per_round")
 
@@ -682,7 +688,8 @@ class Planner:
             pending.clear()
 
         iteration = 0
-        while iteration < cfg.max_iterations and found is None:
+        budget = math.inf if cfg.max_rollouts is None else cfg.max_rollouts
+        while iteration < cfg.max_iterations and found is None and stats["rollouts"] < budget:
             if iteration == cfg.iterations_per_round and not tried and not reachable():
                 break
             iteration += 1
@@ -745,7 +752,7 @@ class Planner:
             if pending and (len(pending) >= cfg.max_candidates
                             or iteration % cfg.iterations_per_round == 0):
                 yield from verify_pending()
-        if pending and found is None:
+        if pending and found is None and stats["rollouts"] < budget:
             yield from verify_pending()
         wall = 0.0
         if found is not None:
@@ -880,6 +887,9 @@ def parser():
     p.add_argument("--beta", type=float, default=d.beta)
     p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True),
                    default=d.max_iterations)
+    p.add_argument("--max-rollouts", type=cli.integer("--max-rollouts", True),
+                   default=d.max_rollouts, help="verification budget: stop, unsolved, after "
+                   "this many verified plans (default: no cap)")
     p.add_argument("--max-candidates", type=cli.integer("--max-candidates", True),
                    default=d.max_candidates, help="plans per batched verification call "
                    "(default: 8 for environments searched in lock step on an accelerator, "
@@ -920,6 +930,7 @@ def main(argv: list[str] | None = None, summary: dict | None = None) -> int:
         config = SearchConfig(gait=args.gait, method=args.method, adjust=args.adjust,
                               alpha=args.alpha, beta=args.beta,
                               max_iterations=args.max_iterations,
+                              max_rollouts=args.max_rollouts,
                               max_candidates=args.max_candidates or (1 if alone else None))
         cli.enable_compilation_cache()
         num_stones = terrains[0][1].num_stones if args.terrain else 35

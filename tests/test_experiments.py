@@ -67,3 +67,7 @@ def test_sweep_time_counts_concurrent_runs_once(tmp_path):
                                                "dyn", "0/0", 1, 1, 1, secs, 0])
     seconds, machines = sweep.sweep_seconds(path)
     assert seconds == 100 + 30 + 10 + 7 and machines == ["gpu"]
+    assert sweep.budget_text(path) == "verification budget per search: none"
+    sweep._append(runs, sweep.RUN_FIELDS, ["2026-12-13 11:00:00", "gpu", "abc", "jump", "True",
+                                           "0.5", "dyn", "0/0", 1, 1, 1, 5, 0, 32])
+    assert sweep.budget_text(path) == "verification budget per search: 32 rollouts / none"

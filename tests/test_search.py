@@ -115,6 +115,17 @@ def test_unreachable_goal_ends_without_a_plan(planner):
     assert r.iterations <= CFG.max_iterations
 
 
+def test_verification_budget_ends_the_search(planner):
+    """The goal's new stones raised 15 cm: every candidate fails verification (8 of them
+    within the iteration budget, uncapped); a budget of 2 rollouts ends the search after 2."""
+    t = _one_step_terrain()
+    for i in set(GOAL) - set(START):
+        t["stones"][i][2] = 0.15
+    r = planner.variant(max_rollouts=2).search(terrain_lib.from_json(t))
+    assert not r.success and r.verification_rollouts == 2, r
+    assert r.iterations < CFG.max_iterations
+
+
 def test_search_many_matches_one_by_one(planner):
     """Lock-step searches with batched verification across terrains give the one-by-one
     results (plan found where it exists, none where the goal is out of reach), with more
@@ -187,6 +198,7 @@ def test_cli_bad_terrain_file_one_line_error(tmp_path, content, expect):
     (["--env-seed", "0-1", "--video", "v.gif"], "single environment"),
     (["--video", "v.mp4"], "GIF"),
     (["--batch-envs", "0"], "--batch-envs"),
+    (["--max-rollouts", "x"], "--max-rollouts"),
 ])
 def test_cli_bad_arguments_one_line_error(tmp_path, args, expect):
     r = _cli(*args, "--out", str(tmp_path), "--no-adjust")
