@@ -21,6 +21,7 @@ import dataclasses
 import datetime
 import fcntl
 import math
+import os
 import signal
 import sys
 import time
@@ -157,6 +158,24 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
                                        device])
 
         terrains = [terrain_lib.from_seed(s, cell.size_ratio) for cell, s in jobs]
+        recorded = []
+
+        def record_run() -> None:
+            """Appends this group's runs row, once (at its end, or from the SIGTERM handler)."""
+            if recorded:
+                return
+            recorded.append(True)
+            _append(runs_path(csv_path), RUN_FIELDS, [
+                datetime.datetime.now(datetime.timezone.utc).strftime(DATE_FORMAT),
+                common.machine(), common.commit(), gait, str(adjust),
+                " ".join(sorted({f"{c.size_ratio:g}" for c in variants})),
+                " ".join(sorted({c.method for c in variants})),
+                " ".join(sorted({f"{c.alpha:g}/{c.beta:g}" for c in variants})),
+                sum(n for _, n in found.values()), batch, max_candidates,
+                f"{time.perf_counter() - t0:.1f}", f"{planner.compile_seconds:.1f}",
+                max_rollouts or ""])
+
+        _STOP_HOOK[:] = [record_run]
         try:
             if batch == 1:
                 for job, t in zip(jobs, terrains):
@@ -165,18 +184,12 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
                 planner.compile_lock_step(terrains[0], batch)
                 planner.search_many(terrains, on_result=lambda i, r: write(jobs[i], r),
                                     variants=[variants[c] for c, _ in jobs])
-        finally:                    # also when stopped (SIGTERM: see stop_on_sigterm)
-            seconds = time.perf_counter() - t0
-            searches = sum(n for _, n in found.values())
-            total += searches
-            _append(runs_path(csv_path), RUN_FIELDS, [
-                datetime.datetime.now(datetime.timezone.utc).strftime(DATE_FORMAT),
-                common.machine(), common.commit(), gait, str(adjust),
-                " ".join(sorted({f"{c.size_ratio:g}" for c in variants})),
-                " ".join(sorted({c.method for c in variants})),
-                " ".join(sorted({f"{c.alpha:g}/{c.beta:g}" for c in variants})), searches,
-                batch, max_candidates, f"{seconds:.1f}", f"{planner.compile_seconds:.1f}",
-                max_rollouts or ""])
+        finally:                    # also on an exception
+            record_run()
+            _STOP_HOOK.clear()
+        seconds = time.perf_counter() - t0
+        searches = sum(n for _, n in found.values())
+        total += searches
         for cell, (ok, n) in found.items():
             progress(f"{cell.gait} {cell.method} ratio {cell.size_ratio:g} alpha "
                      f"{cell.alpha:g} beta {cell.beta:g}: {ok} / {n} found")
@@ -243,10 +256,21 @@ def budget_text(csv_path: Path) -> str:
     return "verification budget per search: " + (" / ".join(words) or "none")
 
 
+#: The running group's ``record_run`` (see ``run``), for the SIGTERM handler.
+_STOP_HOOK: list[Callable[[], None]] = []
+
+
 def stop_on_sigterm() -> None:
-    """Turns SIGTERM (``timeout``, a batch scheduler) into SystemExit, so a stopped run still
-    records its time in the runs CSV (the rows of finished searches are written already)."""
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    """On SIGTERM (``timeout``, a batch scheduler) records the running group's time in the
+    runs CSV and exits at once with status 143 (the rows of finished searches are written
+    already). Exiting from the handler itself, not by raising: an exception raised there can
+    land in a garbage-collector callback, where Python ignores it and the run goes on."""
+    def stop(*_):
+        for hook in list(_STOP_HOOK):
+            hook()
+        sys.stdout.flush()
+        os._exit(143)
+    signal.signal(signal.SIGTERM, stop)
 
 
 def add_common_arguments(p: cli.Parser) -> None:
