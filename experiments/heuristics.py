@@ -61,9 +61,7 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
                     s.success_pct, s.rollouts, s.seconds, s.iterations, s.contact_error_cm)))
             if ab in paper:
                 lines.append(_row(f"{name} (paper)", paper[ab]))
-    seconds, machines = sweep.sweep_seconds(csv_path)
-    lines += ["", f"Grid wall time {seconds / 60:.1f} min in total, compilation included "
-                  f"({'; '.join(machines)}); {sweep.budget_text(csv_path)}."]
+    lines += ["", sweep.footer(csv_path, "Grid")]
     return "\n".join(lines) + "\n"
 
 

@@ -57,11 +57,7 @@ def report(csv_path: Path, seeds: set[int], out: Path) -> str:
         c["side_cm"].append(side[ratio])
         for k in METRICS:
             c[k].append(getattr(s, k))
-    seconds, machines = sweep.sweep_seconds(csv_path)
-    text = "\n".join(lines) + (f"\n\nSweep wall time {seconds / 60:.1f} min in total, "
-                               "compilation included "
-                               f"({'; '.join(machines)}); "
-                               f"{sweep.budget_text(csv_path)}.\n")
+    text = "\n".join(lines) + f"\n\n{sweep.footer(csv_path, 'Sweep')}\n"
     (out / "stone_size_sweep.md").write_text(text)
     paper = {f"paper {g} dyn+adjust (Table 2)": dict(
         side_cm=[7.0], **dict(zip(("success_pct", "rollouts", "seconds", "iterations",
@@ -69,7 +65,10 @@ def report(csv_path: Path, seeds: set[int], out: Path) -> str:
                                        (g, 0.0, 0.0)])))) for g in ("jump", "trot")}
     try:
         from mjxplan import viz
-        viz.sweep_png(out / "stone_size_sweep.png", curves, METRICS, paper,
+        labels = dict(METRICS)
+        if sweep.largest_batch(csv_path) > 1:
+            labels["seconds"] = "time to a plan, lock step (s)"
+        viz.sweep_png(out / "stone_size_sweep.png", curves, labels, paper,
                       title="search against stone size (alpha = beta = 0); solid jump, "
                             "dashed trot")
     except ImportError as e:

@@ -248,12 +248,28 @@ def sweep_seconds(csv_path: Path) -> tuple[float, list[str]]:
     return total, machines
 
 
-def budget_text(csv_path: Path) -> str:
-    """The verification budgets of the runs that filled ``csv_path``, in words."""
+def largest_batch(csv_path: Path) -> int:
+    """The most searches run in lock step by the runs that filled ``csv_path`` (1: none)."""
+    return max([int(r.get("batch_envs") or 1) for r in read_rows(runs_path(csv_path))] or [1])
+
+
+def footer(csv_path: Path, name: str) -> str:
+    """The tables' closing sentences: ``name``'s wall time (``sweep_seconds``), machines,
+    verification budgets and, for lock-step runs, what a search's time then means."""
+    seconds, machines = sweep_seconds(csv_path)
     caps = sorted({r.get("max_rollouts") or "" for r in read_rows(runs_path(csv_path))},
                   key=lambda c: (c == "", int(c or 0)))
-    words = [f"{c} rollouts" if c else "none" for c in caps]
-    return "verification budget per search: " + (" / ".join(words) or "none")
+    budget = " / ".join(f"{c} rollouts" if c else "none" for c in caps) or "none"
+    text = (f"{name} wall time {seconds / 60:.1f} min in total, compilation included "
+            f"({'; '.join(machines)}); verification budget per search: {budget}.")
+    batch = largest_batch(csv_path)
+    if batch > 1:
+        searches = len({(row_key(r), r["env_seed"]) for r in read_rows(csv_path)})
+        text += (f" Searches ran in lock step, up to {batch} at once: a search's time counts "
+                 "the whole of every verification call it shared (the time to its answer, "
+                 f"not its cost); {searches} searches in that wall time, "
+                 f"{seconds / max(searches, 1):.2f} s each on average.")
+    return text
 
 
 #: The running group's ``record_run`` (see ``run``), for the SIGTERM handler.

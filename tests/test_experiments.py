@@ -2,6 +2,9 @@
 search runs here: the searches themselves are tested in test_search.py)."""
 
 import math
+import signal
+import subprocess
+import sys
 
 import pytest
 
@@ -67,7 +70,27 @@ def test_sweep_time_counts_concurrent_runs_once(tmp_path):
                                                "dyn", "0/0", 1, 1, 1, secs, 0])
     seconds, machines = sweep.sweep_seconds(path)
     assert seconds == 100 + 30 + 10 + 7 and machines == ["gpu"]
-    assert sweep.budget_text(path) == "verification budget per search: none"
+    assert "verification budget per search: none." in sweep.footer(path, "Sweep")
     sweep._append(runs, sweep.RUN_FIELDS, ["2026-12-13 11:00:00", "gpu", "abc", "jump", "True",
                                            "0.5", "dyn", "0/0", 1, 1, 1, 5, 0, 32])
-    assert sweep.budget_text(path) == "verification budget per search: 32 rollouts / none"
+    assert "budget per search: 32 rollouts / none." in sweep.footer(path, "Sweep")
+    assert "lock step" not in sweep.footer(path, "Sweep")
+    sweep._append(runs, sweep.RUN_FIELDS, ["2026-12-13 12:00:00", "gpu", "abc", "jump", "True",
+                                           "0.5", "dyn", "0/0", 2, 8, 1, 13, 0, ""])
+    for seed in (0, 1, 1):                              # seed 1 twice: counted once
+        sweep._append(path, sweep.FIELDS, ["jump", "0.5", "7.00", "dyn", "False", "0", "0",
+                                           seed, 1, 1, 1, 1, "1.0", "0.1", "gpu"])
+    assert ("up to 8 at once" in sweep.footer(path, "Sweep")
+            and "2 searches in that wall time, 82.50 s each" in sweep.footer(path, "Sweep"))
+
+
+def test_sigterm_records_the_running_group_and_exits():
+    """The handler runs the running group's hook (its runs row) and exits 143 at once."""
+    code = ("import time; from experiments import sweep; "
+            "sweep._STOP_HOOK.append(lambda: print('recorded', flush=True)); "
+            "sweep.stop_on_sigterm(); print('ready', flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 143 and out.strip() == "recorded"
