@@ -440,10 +440,11 @@ class Planner:
         self.start_state(terrain)
         c = self._compiled
         if self._score is not None and not c.score_ready:
-            st, pos = jnp.zeros(22), jnp.zeros(3)
+            f32 = np.float32
             for m in (16, 32, 64, 128, 256, 512, 1024):
-                self._score(self.classifier, self.predictor, st, pos, jnp.zeros(()),
-                            jnp.zeros((4, 3)), jnp.zeros((m, 4, 3)))
+                self._score(self.classifier, self.predictor, np.zeros(22, f32),
+                            np.zeros(3, f32), f32(0), np.zeros((4, 3), f32),
+                            np.zeros((m, 4, 3), f32))
             c.score_ready = True
         dt = time.perf_counter() - t0
         c.seconds += dt
@@ -454,13 +455,18 @@ class Planner:
         return max(16, 1 << (m - 1).bit_length())
 
     def score(self, node: _Node, feet: np.ndarray, targets: np.ndarray) -> dict[str, np.ndarray]:
+        """``score_successors`` for one node, padded to a bucket size (few compiled shapes).
+        Host arrays go in as numpy and come back in one ``device_get``: per-array conversions
+        and transfers took most of a search's host time (profiled, trot, 1 500 iterations)."""
         m = len(targets)
         pad = self._bucket(m)
         tg = np.concatenate([targets, np.repeat(targets[-1:], pad - m, 0)]) if pad > m else targets
-        out = self._score(self.classifier, self.predictor, jnp.asarray(node.state),
-                          jnp.asarray(node.pos), jnp.asarray(node.yaw, jnp.float32),
-                          jnp.asarray(feet, jnp.float32), jnp.asarray(tg, jnp.float32))
-        return {k: np.asarray(v)[:m] for k, v in out.items()}
+        f32 = np.float32
+        out = jax.device_get(self._score(
+            self.classifier, self.predictor, np.asarray(node.state, f32),
+            np.asarray(node.pos, f32), f32(node.yaw), np.asarray(feet, f32),
+            np.asarray(tg, f32)))
+        return {k: v[:m] for k, v in out.items()}
 
     def start_state(self, terrain: terrain_lib.Terrain):
         """Predicted-state root: standing still on the start stones."""
@@ -632,13 +638,13 @@ class Planner:
             node = nodes[i]
             succ, h, scored = evaluate(node)
             node.children = []
-            for k in range(len(succ)):
-                child = _Node(stones=tuple(int(x) for x in succ[k]), parent=i,
-                              h=float(h[k]))
+            yaws = scored["next_yaw"].tolist() if scored is not None else None
+            for k, (stones, hk) in enumerate(zip(succ.tolist(), h.tolist())):
+                child = _Node(stones=tuple(stones), parent=i, h=hk)
                 if scored is not None:
                     child.state = scored["next_state"][k]
                     child.pos = scored["next_pos"][k]
-                    child.yaw = float(scored["next_yaw"][k])
+                    child.yaw = yaws[k]
                 else:
                     child.state, child.pos, child.yaw = node.state, node.pos, node.yaw
                 node.children.append(len(nodes))
