@@ -11,8 +11,9 @@
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
 #           deadline, resumed from the committed CSVs in experiments/results/gpu
 #           (results.tar.gz: exp/); EXP_ARGS adds options (say --max-rollouts 32)
-#   experiments  both at once until the deadline: six processes sharing the GPU (the sweep per
-#           gait and adjustment, the grid per gait), appending to the same CSVs in exp/
+#   experiments  both at once until the deadline: ten processes sharing the GPU (the sweep per
+#           gait and adjustment, the grid per gait and alpha), appending to the same CSVs in
+#           exp/; groups already complete in the committed CSVs end at once
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
 #           8 and with 1 candidate per verification call
@@ -71,7 +72,7 @@ heuristics)
   timeout $(left) python3 -m experiments.heuristics --out $R/exp $EXP_ARGS > $R/heuristics.txt 2>&1
   pack ;;
 experiments)
-  # no preallocation: six processes share the card's memory
+  # no preallocation: the processes share the card's memory
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   T=$(left)
   for g in jump trot; do
@@ -79,7 +80,12 @@ experiments)
       timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m --out $R/exp $EXP_ARGS \
         > $R/sweep_${g}_${m}.txt 2>&1 &
     done
-    timeout $T python3 -m experiments.heuristics --gaits $g --out $R/exp $EXP_ARGS > $R/heuristics_$g.txt 2>&1 &
+    # the grid one process per alpha: a lock-step batch advances its searches one after
+    # another on the host, and alpha 0.4 searches take about 90 iterations to a candidate
+    for a in 0 0.2 0.4; do
+      timeout $T python3 -m experiments.heuristics --gaits $g --alphas $a --out $R/exp $EXP_ARGS \
+        > $R/heuristics_${g}_$a.txt 2>&1 &
+    done
   done
   while [ -n "$(jobs -r)" ]; do sleep 20; pack; done
   wait; pack ;;
