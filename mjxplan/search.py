@@ -78,7 +78,9 @@ class SearchConfig:
       alpha, beta: weights of h_safety and h_accuracy.
       max_iterations: iteration budget.
       max_rollouts: verification budget: the search ends, unsolved, once this many plans
-        have been verified (None: no cap, the paper's setting). Verification is what costs on
+        have been verified (None: no cap, the paper's setting; checked between verification
+        calls, so with several candidates per call it may overshoot by fewer than
+        ``max_candidates``). Verification is what costs on
         an accelerator (about 2 s a call, whatever its size), so a cap bounds the searches
         that would otherwise verify over a thousand plans in a row and fail.
       ucb_c: UCB exploration constant.
