@@ -264,7 +264,7 @@ def footer(csv_path: Path, name: str) -> str:
             f"({'; '.join(machines)}); verification budget per search: {budget}.")
     batch = largest_batch(csv_path)
     if batch > 1:
-        searches = len({(row_key(r), r["env_seed"]) for r in read_rows(csv_path)})
+        searches = sum(c.searches for c in summarize(read_rows(csv_path)).values())
         text += (f" Searches ran in lock step, up to {batch} at once: a search's time counts "
                  "the whole of every verification call it shared (the time to its answer, "
                  f"not its cost); {searches} searches in that wall time, "

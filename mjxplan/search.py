@@ -388,9 +388,9 @@ class Planner:
     #: SearchConfig fields that only steer the Python search loop: ``variant`` may change
     #: them and keep the compiled verification and scoring.
     SEARCH_ONLY_FIELDS = ("method", "alpha", "beta", "max_iterations", "max_rollouts",
-                          "ucb_c", "n_sim",
-                          "t_feasible", "reach_factor", "stance_tolerance", "min_width",
-                          "min_length", "max_centroid_step", "iterations_per_round")
+                          "ucb_c", "n_sim", "t_feasible", "reach_factor", "stance_tolerance",
+                          "min_width", "min_length", "max_centroid_step",
+                          "iterations_per_round")
 
     def variant(self, **changes) -> "Planner":
         """A planner with some search settings changed (``SEARCH_ONLY_FIELDS``: method, alpha,
