@@ -4,52 +4,26 @@ from __future__ import annotations
 
 import datetime
 import os
-import platform
 import statistics
-import subprocess
 import time
 from pathlib import Path
 
 import jax
+
+from mjxplan import records
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
 
 
 def machine() -> str:
-    """'NVIDIA H100 80GB HBM3' or '2-core CPU (model name)'."""
-    dev = jax.devices()[0]
-    if dev.platform != "cpu":
-        return f"{dev.device_kind} ({dev.platform}, jax {jax.__version__})"
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()}-core CPU ({cpu}, jax {jax.__version__})"
+    """The machine measured (``records.machine``)."""
+    return records.machine()
 
 
 def commit() -> str:
-    """The git commit measured, read when the benchmark started (``MJXPLAN_COMMIT`` overrides,
-    for copies of the tree without .git)."""
+    """The git commit measured, read when the benchmark started (``records.commit``)."""
     return _COMMIT
-
-
-def _read_commit() -> str:
-    if os.environ.get("MJXPLAN_COMMIT"):
-        return os.environ["MJXPLAN_COMMIT"]
-    try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
-                             capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
-                                ".", ":!BENCHMARKS.md"],             # rows are not code
-                               cwd=ROOT, capture_output=True, text=True).stdout.strip()
-        return sha + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def timed(fn, *args, repeats: int = 3):
@@ -91,4 +65,4 @@ def append(title: str, header: list[str], rows: list[list], notes: str = "",
     return text
 
 
-_COMMIT = _read_commit()
+_COMMIT = records.commit()

@@ -1,4 +1,4 @@
-"""Search benchmark: runs ``python -m mjxplan.search`` over a range of seeds for each variant
+"""Search benchmark: searches a range of seeds for each variant with the library's ``Planner``
 and appends success rate, verification rollouts, iterations, wall time and contact error to
 BENCHMARKS.md.
 
@@ -6,28 +6,55 @@ BENCHMARKS.md.
         jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0:0 jump:0.5:kin:adjust:0.2:0.4
 
 A variant is ``gait:ratio:method:adjust|noadjust:alpha:beta``. Per-seed rows go to
-``--out/VARIANT/results.csv`` (the search CLI's resumable CSV: a rerun skips finished seeds,
-and the table is computed from the CSV, so it covers resumed runs too, except "run s", the
-last process's search time).
+``--out/VARIANT/results.csv`` (``mjxplan.records``, the search CLI's schema: a rerun skips
+finished seeds, and the table is computed from the CSV, so it covers resumed runs too, except
+"run s", the last process's search time). Batching follows ``cli.default_batching``, as in the
+search CLI.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import statistics
 import time
 from pathlib import Path
 
 from benchmarks import common
-from mjxplan import search
+from mjxplan import cli, records
+from mjxplan import search as search_lib
+from mjxplan import terrain as terrain_lib
 
 
-def _variant(text: str) -> tuple[list[str], str]:
+def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
+                max_candidates: int | None) -> tuple[list[records.SearchRecord], float]:
+    """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
+    variant's records over ``seeds`` and this process's search time (compilation apart)."""
     gait, ratio, method, adjust, alpha, beta = text.split(":")
-    args = ["--gait", gait, "--size-ratio", ratio, "--method", method,
-            "--adjust" if adjust == "adjust" else "--no-adjust", "--alpha", alpha, "--beta", beta]
-    return args, text.replace(":", "_")
+    ratio, alpha, beta, adjust = float(ratio), float(alpha), float(beta), adjust == "adjust"
+    csv_path = out / "results.csv"
+    done = records.done_keys(csv_path)
+    todo = [s for s in seeds
+            if records.key(s, gait, ratio, method, adjust, alpha, beta) not in done]
+    batching = cli.default_batching(len(todo), batch_envs, max_candidates)
+    planner = search_lib.Planner(search_lib.PlannerConfig(
+        gait=gait, adjust=adjust, max_candidates=batching.max_candidates))
+    config = search_lib.SearchConfig(method=method, alpha=alpha, beta=beta)
+    terrains = [terrain_lib.from_seed(s, ratio) for s in todo]
+
+    def write(i: int, r: search_lib.SearchResult) -> None:
+        records.append(csv_path, records.SearchRecord.from_result(
+            r, todo[i], gait, ratio, method, adjust, alpha, beta))
+
+    t0 = time.perf_counter()
+    if batching.batch_envs == 1:
+        for i, t in enumerate(terrains):
+            write(i, planner.search(t, config))
+    elif terrains:
+        planner.compile_lock_step(terrains[0], batching.batch_envs, [config])
+        planner.search_many(terrains, config, on_result=write)
+    seconds = time.perf_counter() - t0 - planner.compile_seconds
+    wanted = {records.key(s, gait, ratio, method, adjust, alpha, beta) for s in seeds}
+    return [r for r in records.records(csv_path) if r.key() in wanted], seconds
 
 
 def main(argv=None) -> None:
@@ -38,39 +65,29 @@ def main(argv=None) -> None:
     p.add_argument("--max-candidates", type=int, default=None)
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
+    seeds = cli.parse_seeds(args.seeds, "--seeds")
     rows = []
     for text in args.variants:
-        cli_args, name = _variant(text)
-        out = Path(args.out) / name
-        extra = ["--batch-envs", str(args.batch_envs)] if args.batch_envs else []
-        if args.max_candidates:
-            extra += ["--max-candidates", str(args.max_candidates)]
         t0 = time.perf_counter()
-        run: dict = {}
-        search.main(["--env-seed", args.seeds, *cli_args, "--out", str(out), "--no-picture",
-                     *extra], run)
+        res, run_s = run_variant(text, seeds, Path(args.out) / text.replace(":", "_"),
+                                 args.batch_envs, args.max_candidates)
         elapsed = time.perf_counter() - t0
-        with (out / "results.csv").open() as f:
-            res = list(csv.DictReader(f))
-        seeds = set(search.parse_seeds(args.seeds))
-        res = [r for r in res if int(r["env_seed"]) in seeds]
-        ok = [r for r in res if r["success"] == "1"]
-        med = lambda k, rs=res: statistics.median(float(r[k]) for r in rs) if rs else float("nan")  # noqa: E731
-        err = [float(r["contact_error_cm"]) for r in ok]
+        ok = [r for r in res if r.success]
+        med = lambda k, rs=res: statistics.median(getattr(r, k) for r in rs) if rs else float("nan")  # noqa: E731
         rows.append([text, len(res), f"{100 * len(ok) / max(len(res), 1):.0f}",
-                     f"{statistics.mean(float(r['verification_rollouts']) for r in res):.2f}",
+                     f"{statistics.mean(r.verification_rollouts for r in res):.2f}",
                      f"{med('iterations'):.0f}", f"{med('wall_seconds'):.2f}",
-                     f"{sum(float(r['wall_seconds']) for r in res):.1f}",
-                     f"{run.get('seconds', float('nan')):.1f}", f"{elapsed:.0f}",
-                     f"{statistics.mean(err):.2f}" if err else "-"])
+                     f"{sum(r.wall_seconds for r in res):.1f}", f"{run_s:.1f}",
+                     f"{elapsed:.0f}",
+                     f"{statistics.mean(r.contact_error_cm for r in ok):.2f}" if ok else "-"])
         print(rows[-1], flush=True)
     print(common.append(
-        "Search (python -m mjxplan.search over seeds)",
+        "Search (the library's Planner over seeds)",
         ["variant gait:ratio:method:adjust:alpha:beta", "seeds", "success %",
          "verification rollouts (mean)", "iterations (median)", "wall s (median, compile apart)",
          "sum of per-seed wall s", "run s (compile apart)", "process s (incl. compile)",
          "contact err cm (mean, found plans)"], rows,
-        notes=f"Seeds {args.seeds}; shipped checkpoints; batch-envs "
+        notes=f"Seeds {args.seeds}; ideal plant; shipped checkpoints; batch-envs "
               f"{args.batch_envs or 'default (1 on CPU, 128 on an accelerator)'}; "
               "max-candidates "
               f"{args.max_candidates or 'default (8 in lock step on an accelerator, else 1)'}"

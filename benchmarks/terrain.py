@@ -27,9 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common
+from mjxplan import controller as ctrl
 from mjxplan import robot as robot_lib
 from mjxplan import rollout
 from mjxplan import terrain as terrain_lib
+from mjxplan import verify as verify_lib
 
 RATIOS = (0.70, 0.65, 0.60, 0.55, 0.50)
 
@@ -87,14 +89,17 @@ def _plans_for(seeds, ratio):
 
 def verify_cost(gait: str, sizes: list[int]) -> None:
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
-    cfg = terrain_lib.default_verify_config(gait)
+    cfg = verify_lib.default_verify_config(gait)
+    fn = verify_lib.make_verify_fn(stones, cfg, batched_terrain=True)
+    params = ctrl.default_params(stones)
     terrains, plans, seeds = _plans_for(np.arange(400), 0.7)
     rows, base = [], None
     for n in sizes:
         idx = np.arange(n) % len(seeds)
         t = jax.tree.map(lambda x: x[idx], terrains)
         compile_s, run_s, v = common.timed(
-            lambda t, p: terrain_lib.verify(stones, t, p, cfg).success, t, plans[idx], repeats=3)
+            lambda t, p: fn(params, t, p, np.int32(p.shape[1])).success, t,
+            jnp.asarray(plans[idx], jnp.float32), repeats=3)
         base = base or run_s
         rows.append([gait, n, f"{run_s:.2f}", f"{run_s / base:.2f}",
                      f"{100 * np.mean(np.asarray(v)):.0f}", f"{compile_s:.0f}"])
@@ -110,10 +115,10 @@ def reference(n_seeds: int) -> None:
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     rows = []
     for gait in ("jump", "trot"):
-        cfg = terrain_lib.default_verify_config(gait)
+        cfg = verify_lib.default_verify_config(gait)
         for ratio in RATIOS:
             terrains, plans, seeds = _plans_for(np.arange(n_seeds), ratio)
-            v = jax.tree.map(np.asarray, terrain_lib.verify(stones, terrains, plans, cfg))
+            v = jax.tree.map(np.asarray, verify_lib.verify(stones, terrains, plans, cfg))
             err = v.contact_error[v.success] * 100
             rows.append([gait, f"{ratio:.2f}", f"{0.14 * ratio * 100:.1f}", len(seeds),
                          f"{100 * v.success.mean():.0f}", f"{100 * v.on_goal.mean():.0f}",
@@ -129,33 +134,30 @@ def reference(n_seeds: int) -> None:
 
 
 def adjustment(csv_paths: list[str], checkpoints: str | None) -> None:
-    import csv
-    import json
     from pathlib import Path
 
-    from mjxplan import networks
-    from mjxplan import search as search_lib
+    from mjxplan import networks, records
+    from mjxplan.search import pad_plan
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     rows = []
     for path in csv_paths:
-        with open(path) as f:
-            found = [r for r in csv.DictReader(f) if r["success"] == "1"]
+        found = [r for r in records.records(path) if r.success]
         if not found:
             continue
-        gait, ratio = found[0]["gait"], float(found[0]["size_ratio"])
-        plans = [np.asarray(json.loads(r["plan"])) for r in found]
+        gait, ratio = found[0].gait, found[0].size_ratio
+        plans = [np.asarray(r.plan) for r in found]
         length = max(len(p) for p in plans)
-        terrains = [terrain_lib.from_seed(int(r["env_seed"]), ratio) for r in found]
+        terrains = [terrain_lib.from_seed(r.env_seed, ratio) for r in found]
         tb = jax.tree.map(lambda *x: np.stack(x), *terrains)
-        feet = np.stack([np.asarray(t.centers)[search_lib._pad(p, length)]
+        feet = np.stack([np.asarray(t.centers)[pad_plan(p, length)]
                          for t, p in zip(terrains, plans)])                 # [B, T, 4, 3]
         own = np.arange(length)[None] < np.asarray([len(p) for p in plans])[:, None]
         model = networks.load(Path(checkpoints) / gait / "predictor" if checkpoints
                               else networks.default_checkpoint(gait, "predictor"), "predictor")
-        cfg = terrain_lib.default_verify_config(gait)
+        cfg = verify_lib.default_verify_config(gait)
         for name, fn in (("off", None), ("on", networks.adjustment_fn(model))):
-            v = jax.tree.map(np.asarray, terrain_lib.verify(stones, tb, feet, cfg,
-                                                              residual_fn=fn))
+            v = jax.tree.map(np.asarray, verify_lib.verify(stones, tb, feet, cfg,
+                                                             residual_fn=fn))
             err = 100 * v.transitions.contact_error.mean(-1)[own]          # per transition
             rows.append([gait, f"{ratio:g}", name, len(found), f"{100 * v.success.mean():.0f}",
                          f"{err.mean():.3f}", f"{np.median(err):.3f}",

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from experiments import sweep
-from mjxplan import cli, search as search_lib, terrain as terrain_lib
+from mjxplan import cli, records, terrain as terrain_lib
 
 GRID = "0,0.2,0.4"
 
@@ -39,8 +39,8 @@ def _row(name: str, s) -> str:
 
 def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
     """The Table 2 layout: per gait, our grid rows (best success first), the paper's beside."""
-    rows = [r for r in sweep.read_rows(csv_path)
-            if r["size_ratio"] == f"{ratio:g}" and r["method"] == method]
+    rows = [r for r in records.read(csv_path)
+            if r["size_ratio"] == f"{ratio:g}" and sweep.row_key(r)[2] == method]
     stats = sweep.summarize(rows, seeds)
     lines = [f"Stone side {100 * ratio * terrain_lib.TerrainConfig().base_side:.1f} cm, "
              f"{method}, seeds {min(seeds)}-{max(seeds)}; ours (searches per row in brackets) "
@@ -68,7 +68,7 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
-        seeds = search_lib.parse_seeds(args.seeds, "--seeds")
+        seeds = cli.parse_seeds(args.seeds, "--seeds")
         ratio = terrain_lib.check_ratio(args.ratio)
         alphas = sweep.parse_floats(args.alphas, "--alphas")
         betas = sweep.parse_floats(args.betas, "--betas")

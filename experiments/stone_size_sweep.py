@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from experiments import sweep
-from mjxplan import cli, search as search_lib, terrain as terrain_lib
+from mjxplan import cli, records, terrain as terrain_lib
 
 RATIOS = "0.70,0.65,0.60,0.55,0.50"
 METRICS = {"success_pct": "success rate (%)", "rollouts": "verification rollouts",
@@ -42,7 +42,7 @@ def cells(gaits, ratios, methods) -> list[sweep.Cell]:
 
 def report(csv_path: Path, seeds: set[int], out: Path) -> str:
     """Writes the figure and the markdown table; returns the table."""
-    rows = sweep.read_rows(csv_path)
+    rows = records.read(csv_path)
     stats = sweep.summarize([r for r in rows if r["alpha"] == "0" and r["beta"] == "0"], seeds)
     side = {r["size_ratio"]: float(r["stone_side_cm"]) for r in rows}
     lines = ["| gait | method | stone side cm | searches | success % | verification rollouts "
@@ -79,7 +79,7 @@ def report(csv_path: Path, seeds: set[int], out: Path) -> str:
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
-        seeds = search_lib.parse_seeds(args.seeds, "--seeds")
+        seeds = cli.parse_seeds(args.seeds, "--seeds")
         ratios = [terrain_lib.check_ratio(r) for r in sweep.parse_floats(args.ratios, "--ratios")]
         gaits = sweep.parse_gaits(args.gaits)
         methods = sweep.check_methods([m for m in args.methods.split(",") if m])

@@ -3,9 +3,10 @@ and summarising it.
 
 A *cell* is one search setting (gait, stone size ratio, method, adjustment, alpha, beta). ``run``
 searches every (cell, seed) not yet in the CSV, the cells of one gait and adjustment together:
-one compilation (``Planner.variant``) and one lock-step batch across cells and seeds
-(``Planner.search_many``). It appends one row per search as it ends, so an interrupted sweep
-keeps every finished search and a rerun does the rest; several processes may fill one CSV.
+one compilation (one ``Planner``, a ``SearchConfig`` per cell) and one lock-step batch across
+cells and seeds (``Planner.search_many``). It appends one ``records.SearchRecord`` per search as
+it ends, so an interrupted sweep keeps every finished search and a rerun does the rest; several
+processes may fill one CSV.
 Each group's process time (compilation included) goes to a ``*_runs.csv`` beside it, so the
 sweep's wall time adds up across resumed runs, concurrent processes and machines.
 
@@ -19,7 +20,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime
-import fcntl
 import math
 import os
 import signal
@@ -28,27 +28,23 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable
 
-import jax
 import numpy as np
 
-from benchmarks import common
 from mjxplan import cli
 from mjxplan import gait as gait_lib
+from mjxplan import records
 from mjxplan import search as search_lib
 from mjxplan import terrain as terrain_lib
 
-FIELDS = ("gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha", "beta",
-          "env_seed", "success", "iterations", "verification_rollouts", "verification_calls",
-          "wall_seconds", "contact_error_cm", "device")
 DATE_FORMAT = "%Y-%m-%d %H:%M:%S"           # UTC, when a group's run ended
 #: One row per run of a group of cells (one gait and adjustment, searched together).
 RUN_FIELDS = ("date", "machine", "commit", "gait", "adjust", "size_ratios", "methods",
               "alpha_beta", "searches", "batch_envs", "max_candidates", "process_seconds",
               "compile_seconds", "max_rollouts")        # the last one added later: older
                                                         # files' rows end before it
-#: Method labels of the paper's figure: pruning, with or without target adjustment.
-METHODS = {"kin": ("kin", False), "kin+adjust": ("kin", True), "dyn": ("dyn", False),
-           "dyn+adjust": ("dyn", True)}
+#: Method labels of the paper's figure (``records.method_label``): pruning, with or without
+#: target adjustment.
+METHODS = {records.method_label(m, a): (m, a) for m in ("kin", "dyn") for a in (False, True)}
 #: The paper's Table 2 (smallest stones, 7 cm; dyn + adjust): success %, #NMPC calls,
 #: time s, iterations, contact error cm.
 PAPER_TABLE2 = {("jump", 0.0, 0.0): (80, 5.27, 12.05, 270.4, 1.25),
@@ -74,34 +70,29 @@ class Cell:
         return METHODS[self.method][1]
 
     def key(self) -> tuple[str, ...]:
+        """The cell's key in summaries: gait, ratio, method label, alpha, beta."""
         return (self.gait, f"{self.size_ratio:g}", self.method, f"{self.alpha:g}",
                 f"{self.beta:g}")
 
+    def record_key(self, seed: int) -> tuple[str, ...]:
+        """The resume key of this cell's search on ``seed`` (``records.key``)."""
+        return records.key(seed, self.gait, self.size_ratio, self.pruning, self.adjust,
+                           self.alpha, self.beta)
+
 
 def row_key(row: dict) -> tuple[str, ...]:
-    return (row["gait"], row["size_ratio"], row["method"], row["alpha"], row["beta"])
+    """The cell key (``Cell.key``) of a records row."""
+    return (row["gait"], row["size_ratio"],
+            records.method_label(row["method"], row["adjust"] == "True"), row["alpha"],
+            row["beta"])
 
 
 def read_rows(path: Path) -> list[dict]:
+    """The rows of a runs CSV (none when it does not exist)."""
     if not path.exists():
         return []
     with path.open() as f:
         return list(csv.DictReader(f))
-
-
-def _append(path: Path, fields: tuple[str, ...], row: list) -> None:
-    """Appends one row (and the header to a new file) under an exclusive lock, so several
-    processes (one per gait and adjustment, say) can fill the same CSV."""
-    with path.open("a", newline="") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            w = csv.writer(f)
-            if f.seek(0, 2) == 0:
-                w.writerow(fields)
-            w.writerow(row)
-            f.flush()
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def runs_path(csv_path: Path) -> Path:
@@ -121,26 +112,21 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
     ``max_rollouts`` caps each search's verified plans (``SearchConfig.max_rollouts``).
     """
     csv_path.parent.mkdir(parents=True, exist_ok=True)
-    done: dict[tuple, set[int]] = {}
-    for r in read_rows(csv_path):
-        done.setdefault(row_key(r), set()).add(int(r["env_seed"]))
-    device = jax.devices()[0].device_kind
+    done = records.done_keys(csv_path)
     groups: dict[tuple[str, bool], list[tuple[Cell, int]]] = {}
     for cell in cells:
         for s in seeds:
-            if s not in done.get(cell.key(), set()):
+            if cell.record_key(s) not in done:
                 groups.setdefault((cell.gait, cell.adjust), []).append((cell, s))
     total = 0
     for (gait, adjust), jobs in groups.items():
-        batch = min(batch_envs or (1 if jax.default_backend() == "cpu" else 1024), len(jobs))
-        planner = search_lib.Planner(search_lib.SearchConfig(
-            gait=gait, method="dyn", adjust=adjust, max_iterations=max_iterations,
-            max_rollouts=max_rollouts, max_candidates=max_candidates))
-        variants = {}
-        for cell, _ in jobs:
-            if cell not in variants:
-                variants[cell] = planner.variant(method=cell.pruning, alpha=cell.alpha,
-                                                 beta=cell.beta)
+        batching = cli.default_batching(len(jobs), batch_envs, max_candidates)
+        batch = batching.batch_envs
+        planner = search_lib.Planner(search_lib.PlannerConfig(
+            gait=gait, adjust=adjust, max_candidates=batching.max_candidates))
+        configs = {cell: search_lib.SearchConfig(
+            method=cell.pruning, alpha=cell.alpha, beta=cell.beta,
+            max_iterations=max_iterations, max_rollouts=max_rollouts) for cell, _ in jobs}
         t0 = time.perf_counter()
         found: dict[Cell, list[int]] = {}
 
@@ -149,13 +135,9 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
             f = found.setdefault(cell, [0, 0])
             f[0] += r.success
             f[1] += 1
-            side = 100 * cell.size_ratio * terrain_lib.TerrainConfig().base_side
-            err = "" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.3f}"
-            _append(csv_path, FIELDS, [*cell.key()[:2], f"{side:.2f}", cell.method,
-                                       str(cell.adjust), *cell.key()[3:], seed, int(r.success),
-                                       r.iterations, r.verification_rollouts,
-                                       r.verification_calls, f"{r.wall_seconds:.3f}", err,
-                                       device])
+            records.append(csv_path, records.SearchRecord.from_result(
+                r, seed, cell.gait, cell.size_ratio, cell.pruning, cell.adjust, cell.alpha,
+                cell.beta))
 
         terrains = [terrain_lib.from_seed(s, cell.size_ratio) for cell, s in jobs]
         recorded = []
@@ -165,13 +147,13 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
             if recorded:
                 return
             recorded.append(True)
-            _append(runs_path(csv_path), RUN_FIELDS, [
+            records.append_row(runs_path(csv_path), RUN_FIELDS, [
                 datetime.datetime.now(datetime.timezone.utc).strftime(DATE_FORMAT),
-                common.machine(), common.commit(), gait, str(adjust),
-                " ".join(sorted({f"{c.size_ratio:g}" for c in variants})),
-                " ".join(sorted({c.method for c in variants})),
-                " ".join(sorted({f"{c.alpha:g}/{c.beta:g}" for c in variants})),
-                sum(n for _, n in found.values()), batch, max_candidates,
+                records.machine(), records.commit(), gait, str(adjust),
+                " ".join(sorted({f"{c.size_ratio:g}" for c in configs})),
+                " ".join(sorted({c.method for c in configs})),
+                " ".join(sorted({f"{c.alpha:g}/{c.beta:g}" for c in configs})),
+                sum(n for _, n in found.values()), batch, batching.max_candidates,
                 f"{time.perf_counter() - t0:.1f}", f"{planner.compile_seconds:.1f}",
                 max_rollouts or ""])
 
@@ -179,11 +161,11 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
         try:
             if batch == 1:
                 for job, t in zip(jobs, terrains):
-                    write(job, variants[job[0]].search(t))
+                    write(job, planner.search(t, configs[job[0]]))
             else:
-                planner.compile_lock_step(terrains[0], batch)
-                planner.search_many(terrains, on_result=lambda i, r: write(jobs[i], r),
-                                    variants=[variants[c] for c, _ in jobs])
+                planner.compile_lock_step(terrains[0], batch, list(configs.values()))
+                planner.search_many(terrains, [configs[c] for c, _ in jobs],
+                                    on_result=lambda i, r: write(jobs[i], r))
         finally:                    # also on an exception
             record_run()
             _STOP_HOOK.clear()
@@ -213,11 +195,8 @@ def summarize(rows: list[dict], seeds: set[int] | None = None) -> dict[tuple, Su
     """Per cell key (gait, ratio, method, alpha, beta) -> Summary, over ``seeds`` (all); a
     (cell, seed) present twice (two processes that overlapped) counts once."""
     groups: dict[tuple, list[dict]] = {}
-    seen = set()
-    for r in rows:
-        seed = int(r["env_seed"])
-        if (seeds is None or seed in seeds) and (row_key(r), seed) not in seen:
-            seen.add((row_key(r), seed))        # a search run twice counts once (the first)
+    for r in records.unique(rows):              # a search run twice counts once (the first)
+        if seeds is None or int(r["env_seed"]) in seeds:
             groups.setdefault(row_key(r), []).append(r)
     out = {}
     for key, rs in groups.items():
@@ -264,7 +243,7 @@ def footer(csv_path: Path, name: str) -> str:
             f"({'; '.join(machines)}); verification budget per search: {budget}.")
     batch = largest_batch(csv_path)
     if batch > 1:
-        searches = sum(c.searches for c in summarize(read_rows(csv_path)).values())
+        searches = sum(c.searches for c in summarize(records.read(csv_path)).values())
         text += (f" Searches ran in lock step, up to {batch} at once: a search's time counts "
                  "the whole of every verification call it shared (the time to its answer, "
                  f"not its cost); {searches} searches in that wall time, "

@@ -1,10 +1,15 @@
-"""Shared command-line helpers: one-line errors, typed arguments."""
+"""Shared command-line helpers: one-line errors, typed arguments, flags generated from config
+dataclasses, and the backend-dependent batching defaults of every entry point."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import os
+import re
 import sys
+import typing
 from pathlib import Path
 
 
@@ -40,3 +45,161 @@ def enable_compilation_cache() -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     except OSError:
         pass
+
+
+def real(name: str):
+    """An argparse ``type`` for numbers with a one-line error naming the option."""
+    def parse(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
+        return v
+    return parse
+
+
+def attribute_docs(cls) -> dict[str, str]:
+    """The ``Attributes:`` entries of a class's Google-style docstring: name -> one-line text
+    (continuation lines joined). An entry may name several attributes (``a, b: text``)."""
+    docs: dict[str, str] = {}
+    lines = (cls.__doc__ or "").splitlines()
+    inside, names, indent = False, [], None
+    for line in lines:
+        text = line.strip()
+        if text == "Attributes:":
+            inside, indent = True, None
+            continue
+        if not inside:
+            continue
+        if not text:
+            names = []
+            continue
+        depth = len(line) - len(line.lstrip())
+        if indent is None:
+            indent = depth
+        if depth < indent:
+            break
+        m = re.match(r"([A-Za-z_][\w, ]*):\s*(.*)", text)
+        if depth == indent and m:
+            names = [n.strip() for n in m.group(1).split(",")]
+            for n in names:
+                docs[n] = m.group(2)
+        else:
+            for n in names:
+                docs[n] += " " + text
+    return docs
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, cls, defaults: dict | None = None,
+                         helps: dict | None = None) -> None:
+    """One ``--flag`` per field of the frozen dataclass ``cls`` (nested dataclass fields
+    flattened), typed from the annotations, help from the docstring's ``Attributes:``.
+
+    Args:
+      defaults: field name -> the flag's default where it is not the field's (e.g. None for
+        "decided by the backend").
+      helps: field name -> text appended to the docstring's help.
+    """
+    defaults, helps = defaults or {}, helps or {}
+    hints = typing.get_type_hints(cls)
+    docs = attribute_docs(cls)
+    for f in dataclasses.fields(cls):
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind):
+            add_config_arguments(parser, kind, defaults, helps)
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        default = defaults.get(f.name, f.default)
+        text = " ".join(t for t in (docs.get(f.name, ""), helps.get(f.name, "")) if t)
+        shown = "" if default is None and f.name in helps else f" (default: {default})"
+        if kind is bool:
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                                help=f"{text} (default: {'on' if default else 'off'})")
+            continue
+        args = typing.get_args(kind)
+        base = next((a for a in args if a is not type(None)), kind) if args else kind
+        parse = {int: lambda: integer(flag, positive=True), float: lambda: real(flag),
+                 str: lambda: str}[base]()
+        parser.add_argument(flag, type=parse, default=default,
+                            help=f"{text}{shown}".replace("%", "%%"))
+
+
+def config_from_args(cls, args: argparse.Namespace, **overrides):
+    """The ``cls`` instance whose fields (nested ones too) come from parsed ``args``."""
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name in overrides:
+            values[f.name] = overrides[f.name]
+        elif dataclasses.is_dataclass(hints[f.name]):
+            values[f.name] = config_from_args(hints[f.name], args)
+        else:
+            values[f.name] = getattr(args, f.name)
+    return cls(**values)
+
+
+#: Plans per verification call in lock step on an accelerator: 128 searches x 8 candidates
+#: for the search CLI, 1 024 x 1 for the experiments (the paper's one candidate per call).
+ACCELERATOR_PLANS_PER_CALL = 1024
+
+
+@dataclasses.dataclass(frozen=True)
+class Batching:
+    """How searches share verification calls.
+
+    Attributes:
+      batch_envs: searches run in lock step, their candidates verified in one call.
+      max_candidates: plans per search in one call (``PlannerConfig.max_candidates``).
+    """
+
+    batch_envs: int
+    max_candidates: int
+
+
+def default_batching(num_searches: int, batch_envs: int | None = None,
+                     max_candidates: int | None = None, backend: str | None = None) -> Batching:
+    """The backend-dependent batching defaults, decided here for every entry point.
+
+    On a CPU, a rollout batch costs about its size times one plan and the first candidate
+    usually passes: one search at a time, one candidate per call. On an accelerator a call
+    costs about the same whatever its size (about 2 s on an H100), so searches run in lock
+    step, ``ACCELERATOR_PLANS_PER_CALL`` plans per call: 8 candidates per search (``batch_envs``
+    = 128), or as many searches as that allows for a given ``max_candidates``. One search alone
+    verifies one candidate per call there too (H200, seeds 0-9: median 2.00 s with 1, 3.01 s
+    with 8: gathering 8 candidates takes about 9 iterations).
+
+    Args:
+      num_searches: searches to run; the lock-step batch is no larger.
+      batch_envs, max_candidates: the user's choices (None: decide).
+      backend: ``jax.default_backend()`` when None.
+    """
+    import jax
+    backend = backend or jax.default_backend()
+    if backend == "cpu":
+        return Batching(min(batch_envs or 1, max(num_searches, 1)), max_candidates or 1)
+    alone = batch_envs == 1 or num_searches <= 1
+    k = max_candidates or (1 if alone else 8)
+    envs = batch_envs or max(1, ACCELERATOR_PLANS_PER_CALL // k)
+    return Batching(min(envs, max(num_searches, 1)), k)
+
+
+def parse_seeds(text: str, name: str = "--env-seed") -> list[int]:
+    """"7" -> [7]; "0-99" -> [0, ..., 99]; "1,4,9" -> [1, 4, 9] (``name``: the option, for the
+    error message)."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                a, b = part.split("-", 1)
+                lo, hi = int(a), int(b)
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise ValueError(f"{name} must be an integer, a range like 0-99 or a list like "
+                         f"1,4,9; got {text!r}") from None
+    return seeds

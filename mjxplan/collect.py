@@ -244,8 +244,8 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True,
                    run_seconds=run_seconds,
                    transitions_per_second=(len(todo) * config.per_round / run_seconds
                                            if run_seconds > 0 else float("nan")),
-                   devices=f"{len(collector.devices) if collector else 0} x "
-                           f"{jax.local_devices()[0].device_kind}")
+                   devices=(f"{len(collector.devices)} x {jax.local_devices()[0].device_kind}"
+                            if collector else "none (nothing to do)"))
     summary["complete"] = summary.get("shards_done") == config.rounds
     return summary
 
@@ -337,6 +337,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ninterrupted: finished shards in {args.out} are kept; rerun the same "
               "command to resume", file=sys.stderr)
         return 130
+    if s["new_shards"] == 0 and s["complete"]:
+        # A rerun of a finished collection: no rate or device to report (nothing ran).
+        print(f"{args.out}: all {s['shards_done']} shards already present "
+              f"({s['transitions']:,} transitions); nothing to do")
+        return 0
     err = s.get("contact_error_cm", {})
     rows = [("transitions", f"{s['transitions']:,}"),
             ("positive (success) fraction", f"{s.get('positive_fraction', float('nan')):.3f}"),

@@ -2,7 +2,7 @@
 
 The controller follows a sequence of footholds ``F`` [T + 1, 4, 3] (world contact points on
 the ground surface; ``F[0]`` is where the feet stand when the plan starts, ``F[i + 1]`` the
-targets of transition ``i``). It is simulator-agnostic: it reads a ``wbc.RobotState`` and
+targets of transition ``i``). It is simulator-agnostic: it reads a ``robot.RobotState`` and
 returns leg torques, so the same code drives MJX (``rollout``), MuJoCo C or a robot::
 
     cfg = controller.default_config("jump")
@@ -34,11 +34,12 @@ import numpy as np
 from flax import struct
 
 from mjxplan import gait as gait_lib
+from mjxplan import geometry
 from mjxplan import mpc
 from mjxplan import robot as robot_lib
 from mjxplan import wbc
 from mjxplan.gait import Gait
-from mjxplan.wbc import RobotState
+from mjxplan.robot import RobotState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,10 +219,6 @@ def _pose_of(footholds: jax.Array) -> tuple[jax.Array, jax.Array]:
     return centroid, jnp.stack([roll, pitch, yaw], axis=-1)
 
 
-def _wrap(a: jax.Array) -> jax.Array:
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
-
-
 def reference(config: ControllerConfig, params: ControllerParams, footholds: jax.Array,
               t: jax.Array, yaw_now: jax.Array,
               num_transitions: int | jax.Array | None = None) -> jax.Array:
@@ -245,14 +242,14 @@ def reference(config: ControllerConfig, params: ControllerParams, footholds: jax
     moving = ((u >= 0) & (u < n_tr))[:, None]
     pos = anchors[n0] + s * (anchors[n1] - anchors[n0])
     vel = jnp.where(moving, (anchors[n1] - anchors[n0]) / g.period, 0.0)
-    d_ang = _wrap(angles[n1] - angles[n0])
+    d_ang = geometry.wrap_angle(angles[n1] - angles[n0])
     ang = angles[n0] + s * d_ang
     ang_rate = jnp.where(moving, d_ang / g.period, 0.0)
     if g.has_flight:
         z, vz = _jump_height(config, anchors[:, 2], t, n_tr)
         pos = pos.at[:, 2].set(z)
         vel = vel.at[:, 2].set(vz)
-    ang = ang.at[:, 2].set(yaw_now + _wrap(ang[:, 2] - yaw_now))
+    ang = ang.at[:, 2].set(yaw_now + geometry.wrap_angle(ang[:, 2] - yaw_now))
     omega = jnp.zeros_like(ang).at[:, 2].set(ang_rate[:, 2])
     return jnp.concatenate([ang, pos, omega, vel], axis=-1)
 
@@ -328,7 +325,7 @@ def mpc_problem(config: ControllerConfig, params: ControllerParams, cs: Controll
     n, dt = config.mpc.horizon, config.mpc.dt
     t_now = cs.step * config.physics_dt
     t_knots = t_now + dt * jnp.arange(n + 1)
-    euler = wbc.quat_to_euler(rs.quat)
+    euler = geometry.quat_to_euler(rs.quat)
     com_vel = rs.linvel + jnp.cross(rs.angvel, rs.com - rs.pos)
     x0 = jnp.concatenate([euler, rs.com, rs.angvel, com_vel])
     contact = gait_lib.stance_fraction_in(g, t_knots[:-1], dt, n_tr)     # [N, 4]

@@ -8,7 +8,9 @@ orientation quaternion.
 Features (46, ``FEATURE_NAMES``): base orientation relative to B_i as a quaternion (w >= 0; roll
 and pitch only), leg joint angles (12, FL hip ... RR calf), base linear and angular velocity in
 B_i axes (3 + 3) — the 22-value *state* — then the current feet (12) and the targets (12) as
-contact points in B_i. Joint velocities are left out (DESIGN.md §7).
+contact points in B_i. Joint velocities are left out (DESIGN.md §7). Index them with the named
+slices (``QUAT``, ``JOINTS``, ``LINVEL``, ``ANGVEL``, ``STATE``, ``FEET``, ``TARGETS``), never
+with numbers.
 
 Next state (22): the same quantities at the end of the transition, expressed in B_i (the
 orientation then includes the yaw change), so that a predicted transition can be chained
@@ -30,8 +32,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxplan import wbc
+from mjxplan import geometry
 from mjxplan.robot import LEGS, RobotState
+
+# Moved to geometry; re-exported for networks.adjustment_fn until it switches to geometry.
+from mjxplan.geometry import from_frame, heading_yaw, to_frame  # noqa: F401
 
 SCHEMA = "mjxplan.dataset/1"
 #: Version of the feature layout; checkpoints record it and refuse other versions.
@@ -45,6 +50,29 @@ STATE_NAMES = (["quat_w", "quat_x", "quat_y", "quat_z"] + _JOINT_NAMES
 FEATURE_NAMES = (STATE_NAMES + [f"foot_{leg}_{a}" for leg in LEGS for a in "xyz"]
                  + [f"target_{leg}_{a}" for leg in LEGS for a in "xyz"])
 assert len(STATE_NAMES) == STATE_DIM and len(FEATURE_NAMES) == FEATURE_DIM
+
+# Named slices of the layout above. QUAT, JOINTS, LINVEL, ANGVEL and STATE index a state [22]
+# (``next_state``) as well as a feature vector [46], whose first 22 values are the state.
+#: Base orientation quaternion (w, x, y, z) relative to the frame.
+QUAT = slice(0, 4)
+#: Leg joint angles, FL hip ... RR calf (reshape to [4, 3]).
+JOINTS = slice(4, 16)
+#: Base linear velocity, frame axes.
+LINVEL = slice(16, 19)
+#: Base angular velocity, frame axes.
+ANGVEL = slice(19, 22)
+#: The whole state [22].
+STATE = slice(0, STATE_DIM)
+#: Current contact points of a feature vector, [12] = [4, 3] in the frame.
+FEET = slice(22, 34)
+#: Target contact points of a feature vector, [12] = [4, 3] in the frame.
+TARGETS = slice(34, 46)
+#: The landing residual (achieved - commanded contacts, [12] = [4, 3]) in the predictor's
+#: outputs [34] = next state (``STATE``) then this.
+RESIDUAL = slice(STATE_DIM, STATE_DIM + 12)
+assert [FEATURE_NAMES[s][0] for s in (QUAT, JOINTS, LINVEL, ANGVEL, FEET, TARGETS)] == [
+    "quat_w", "q_FL_hip", "v_x", "w_x", "foot_FL_x", "target_FL_x"]
+assert TARGETS.stop == FEATURE_DIM and STATE.stop == ANGVEL.stop == FEET.start
 
 #: Arrays of a shard: name -> (trailing shape, dtype).
 FIELDS: dict[str, tuple[tuple[int, ...], Any]] = {
@@ -65,48 +93,10 @@ class DatasetError(ValueError):
 # Features (pure JAX, one transition; vmap for batches).
 
 
-def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return jnp.stack([aw * bw - ax * bx - ay * by - az * bz,
-                      aw * bx + ax * bw + ay * bz - az * by,
-                      aw * by - ax * bz + ay * bw + az * bx,
-                      aw * bz + ax * by - ay * bx + az * bw])
-
-
-def _yaw_quat(yaw: jax.Array) -> jax.Array:
-    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
-
-
-def _canonical(q: jax.Array) -> jax.Array:
-    return jnp.where(q[0] < 0, -q, q)
-
-
-def heading_yaw(quat: jax.Array) -> jax.Array:
-    """[] heading (yaw) of a base orientation quaternion [4]."""
-    return wbc.quat_to_euler(quat)[2]
-
-
-def rot_z(yaw: jax.Array) -> jax.Array:
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    z = jnp.zeros_like(c)
-    return jnp.array([[c, -s, z], [s, c, z], [z, z, z + 1]])
-
-
-def to_frame(points: jax.Array, origin: jax.Array, yaw: jax.Array) -> jax.Array:
-    """World points [..., 3] -> the frame at ``origin`` [3] rotated by ``yaw`` about z."""
-    return (points - origin) @ rot_z(yaw)
-
-
-def from_frame(points: jax.Array, origin: jax.Array, yaw: jax.Array) -> jax.Array:
-    """Inverse of ``to_frame``."""
-    return points @ rot_z(yaw).T + origin
-
-
 def state_in_frame(rs: RobotState, yaw: jax.Array) -> jax.Array:
     """[22] state of ``rs`` in a frame of heading ``yaw`` (orientation relative to it)."""
-    q_rel = _canonical(_quat_mul(_yaw_quat(-yaw), rs.quat))
-    r = rot_z(yaw)
+    q_rel = geometry.canonical_quat(geometry.quat_mul(geometry.yaw_quat(-yaw), rs.quat))
+    r = geometry.rot_z(yaw)
     return jnp.concatenate([q_rel, rs.q.reshape(12), rs.linvel @ r, rs.angvel @ r])
 
 
@@ -118,30 +108,30 @@ def transition_features(rs: RobotState, feet: jax.Array, targets: jax.Array) -> 
       feet: [4, 3] current contact points (world).
       targets: [4, 3] next footholds (world contact points).
     """
-    yaw = heading_yaw(rs.quat)
+    yaw = geometry.heading_yaw(rs.quat)
     return jnp.concatenate([state_in_frame(rs, yaw),
-                            to_frame(feet, rs.pos, yaw).reshape(12),
-                            to_frame(targets, rs.pos, yaw).reshape(12)])
+                            geometry.to_frame(feet, rs.pos, yaw).reshape(12),
+                            geometry.to_frame(targets, rs.pos, yaw).reshape(12)])
 
 
 def transition_record(rs_before: RobotState, rs_after: RobotState, feet: jax.Array,
                       targets: jax.Array, achieved: jax.Array) -> dict[str, jax.Array]:
     """Features [46], next state [22] and achieved contacts [12], all in B_i."""
-    yaw = heading_yaw(rs_before.quat)
+    yaw = geometry.heading_yaw(rs_before.quat)
     return {"features": transition_features(rs_before, feet, targets),
             "next_state": state_in_frame(rs_after, yaw),
-            "achieved": to_frame(achieved, rs_before.pos, yaw).reshape(12)}
+            "achieved": geometry.to_frame(achieved, rs_before.pos, yaw).reshape(12)}
 
 
 def reframe_state(next_state: jax.Array) -> tuple[jax.Array, jax.Array]:
     """A next state [22] given in B_i -> (the same state in its own heading frame [22], the
     heading change [] from B_i to it). Chains predicted transitions."""
-    q = next_state[:4] / jnp.linalg.norm(next_state[:4])
-    dyaw = heading_yaw(q)
-    q_own = _canonical(_quat_mul(_yaw_quat(-dyaw), q))
-    r = rot_z(dyaw)
-    return jnp.concatenate([q_own, next_state[4:16], next_state[16:19] @ r,
-                            next_state[19:22] @ r]), dyaw
+    q = next_state[QUAT] / jnp.linalg.norm(next_state[QUAT])
+    dyaw = geometry.heading_yaw(q)
+    q_own = geometry.canonical_quat(geometry.quat_mul(geometry.yaw_quat(-dyaw), q))
+    r = geometry.rot_z(dyaw)
+    return jnp.concatenate([q_own, next_state[JOINTS], next_state[LINVEL] @ r,
+                            next_state[ANGVEL] @ r]), dyaw
 
 
 # --------------------------------------------------------------------------------------------

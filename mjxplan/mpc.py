@@ -42,6 +42,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mjxplan import geometry
+
 GRAVITY = 9.81
 
 
@@ -130,20 +132,6 @@ class SolveInfo:
     cone_violation: jax.Array
 
 
-def skew(v: jax.Array) -> jax.Array:
-    """[..., 3] -> [..., 3, 3] cross-product matrices: skew(a) @ b = a x b."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = jnp.zeros_like(x)
-    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1),
-                      jnp.stack([-y, x, o], -1)], -2)
-
-
-def _rot_z(yaw: jax.Array) -> jax.Array:
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    o, z = jnp.ones_like(yaw), jnp.zeros_like(yaw)
-    return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
-
-
 def predict(problem: MPCProblem, params: MPCParams, config: MPCConfig,
             forces: jax.Array) -> jax.Array:
     """States at knots 1..N under ``forces``.
@@ -156,7 +144,7 @@ def predict(problem: MPCProblem, params: MPCParams, config: MPCConfig,
     """
     dt = config.dt
     x0 = problem.x0
-    rz = _rot_z(x0[2])
+    rz = geometry.rot_z_mpc(x0[2])
     inertia_w = rz @ params.inertia @ rz.T
     inv_inertia = jnp.linalg.inv(inertia_w)
     p_lin = problem.x_ref[:-1, 3:6] - problem.x_ref[0, 3:6] + x0[3:6]       # [N, 3]
@@ -254,12 +242,12 @@ def linear_dynamics(problem: MPCProblem, params: MPCParams,
       A [12, 12], B [N, 12, 12], d [12]; the same model as ``predict``.
     """
     dt = config.dt
-    rz = _rot_z(problem.x0[2])
+    rz = geometry.rot_z_mpc(problem.x0[2])
     inv_inertia = jnp.linalg.inv(rz @ params.inertia @ rz.T)
     p_lin = problem.x_ref[:-1, 3:6] - problem.x_ref[0, 3:6] + problem.x0[3:6]
     lever = problem.feet - p_lin[:, None, :]                                 # [N, 4, 3]
     c = problem.contact[..., None, None]                                      # [N, 4, 1, 1]
-    d_omega = dt * c * (inv_inertia @ skew(lever))                          # [N, 4, 3, 3]
+    d_omega = dt * c * (inv_inertia @ geometry.skew(lever))                 # [N, 4, 3, 3]
     d_vel = dt * c / params.mass * jnp.eye(3)                                # [N, 4, 3, 3]
     blocks = jnp.concatenate([dt * (rz.T @ d_omega), dt * d_vel, d_omega, d_vel], axis=-2)
     b = jnp.swapaxes(blocks, 1, 2).reshape(blocks.shape[0], 12, 12)          # [N, 12, 4*3]

@@ -128,6 +128,11 @@ def score_transitions(model: TrainedModel, state: jax.Array, feet: jax.Array,
     return model.apply_raw(_inputs(state, feet, targets))[..., 0]
 
 
+#: The feasibility score from which a transition counts as feasible: the search's pruning
+#: threshold and the classifier metrics' operating point (the paper's t_feasible).
+FEASIBLE_THRESHOLD = 0.65
+
+
 def feasibility(logits: jax.Array) -> jax.Array:
     """The paper's feasibility score p = sigmoid(logit / 5)."""
     return jax.nn.sigmoid(logits / 5.0)
@@ -166,7 +171,7 @@ def predict_transition(model: TrainedModel, state: jax.Array, feet: jax.Array,
     lifted = plane + above_ground if knows else plane
     feet, contacts = feet.at[..., 2].set(plane), contacts.at[..., 2].set(lifted)
     y = model.apply_raw(_inputs(state, feet, contacts))
-    return y[..., :dataset.STATE_DIM], y[..., dataset.STATE_DIM:].reshape(y.shape[:-1] + (4, 3))
+    return y[..., dataset.STATE], y[..., dataset.RESIDUAL].reshape(y.shape[:-1] + (4, 3))
 
 
 def adjustment_fn(model: TrainedModel, ground_height=None):

@@ -26,10 +26,11 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from mjxplan import geometry
+
 with contextlib.redirect_stdout(io.StringIO()):
     # mujoco.mjx prints a notice about its optional Warp backend on import; keep stdout clean.
     from mujoco import mjx
-    from mujoco.mjx._src import collision_driver as _mjx_collision
 
 LEGS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 JOINTS_PER_LEG: tuple[str, ...] = ("hip", "thigh", "calf")
@@ -227,18 +228,6 @@ def leg_kinematics_from_model(m: mujoco.MjModel, ids: RobotIds) -> LegKinematics
 # Analytic kinematics of one leg and of all four.
 
 
-def _rot_x(a: jax.Array) -> jax.Array:
-    c, s = jnp.cos(a), jnp.sin(a)
-    o, z = jnp.ones_like(a), jnp.zeros_like(a)
-    return jnp.array([[o, z, z], [z, c, -s], [z, s, c]])
-
-
-def _rot_y(a: jax.Array) -> jax.Array:
-    c, s = jnp.cos(a), jnp.sin(a)
-    o, z = jnp.ones_like(a), jnp.zeros_like(a)
-    return jnp.array([[c, z, s], [z, o, z], [-s, z, c]])
-
-
 def leg_forward_kinematics(q: jax.Array, hip: jax.Array, thigh: jax.Array, calf: jax.Array,
                            foot: jax.Array) -> jax.Array:
     """Foot centre of one leg in the base frame.
@@ -250,9 +239,9 @@ def leg_forward_kinematics(q: jax.Array, hip: jax.Array, thigh: jax.Array, calf:
     Returns:
       [3] foot position in the base frame.
     """
-    knee_to_foot = _rot_y(q[2]) @ foot
-    thigh_to_foot = _rot_y(q[1]) @ (calf + knee_to_foot)
-    return hip + _rot_x(q[0]) @ (thigh + thigh_to_foot)
+    knee_to_foot = geometry.rot_y(q[2]) @ foot
+    thigh_to_foot = geometry.rot_y(q[1]) @ (calf + knee_to_foot)
+    return hip + geometry.rot_x(q[0]) @ (thigh + thigh_to_foot)
 
 
 def forward_kinematics(kin: LegKinematics, q: jax.Array) -> jax.Array:
@@ -292,7 +281,7 @@ def calf_angular_jacobians(q: jax.Array) -> jax.Array:
       [4, 3, 3]: columns are the hip (x), thigh and calf (y after abduction) axes.
     """
     def one(q_leg):
-        y_axis = _rot_x(q_leg[0]) @ jnp.array([0.0, 1.0, 0.0])
+        y_axis = geometry.rot_x(q_leg[0]) @ jnp.array([0.0, 1.0, 0.0])
         return jnp.stack([jnp.array([1.0, 0.0, 0.0]), y_axis, y_axis], axis=-1)
     return jax.vmap(one)(q)
 
@@ -333,15 +322,15 @@ def leg_inverse_kinematics(p: jax.Array, hip: jax.Array, thigh: jax.Array, calf:
         # Abduction: (y, z) = R(q0) (d, c), with c the foot's height in the leg plane.
         c = sign * jnp.sqrt(jnp.maximum(r_yz2 - d**2, 0.0))
         q0 = jnp.arctan2(v[2], v[1]) - jnp.arctan2(c, d)
-        q0 = jnp.arctan2(jnp.sin(q0), jnp.cos(q0))
+        q0 = geometry.wrap_angle(q0)
         # Knee: a^2 + c^2 = l1^2 + l2e^2 + 2 l1 l2e cos(q2 - psi), psi = atan2(ex, l2).
         cos_k = (a**2 + c**2 - l1**2 - l2e**2) / (2 * l1 * l2e)
         knee_ok = (cos_k <= 1.0 + tol) & (cos_k >= -1.0 - tol)
         q2 = jnp.arctan2(ex, l2) - jnp.arccos(jnp.clip(cos_k, -1.0, 1.0))
         # Thigh: (a, c) is the thigh-frame chain to the foot rotated by -q1 in the (x, z) plane.
-        chain = calf + _rot_y(q2) @ foot
+        chain = calf + geometry.rot_y(q2) @ foot
         q1 = jnp.arctan2(chain[2], chain[0]) - jnp.arctan2(c, a)
-        q1 = jnp.arctan2(jnp.sin(q1), jnp.cos(q1))
+        q1 = geometry.wrap_angle(q1)
         q1 = jnp.where(q1 < q_min[1] - tol, q1 + 2 * jnp.pi, q1)   # thigh ranges reach past pi
         q = jnp.stack([q0, q1, q2])
         in_limits = jnp.all((q >= q_min - tol) & (q <= q_max + tol))
@@ -468,10 +457,7 @@ def load(scene: str = "flat", num_stones: int = 0) -> Robot:
     kin = leg_kinematics_from_model(m, ids)
     key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
     home = np.array(m.key_qpos[key])
-    limits = np.zeros((4, 3))
-    for leg in range(4):
-        for j in range(3):
-            limits[leg, j] = m.actuator_ctrlrange[ids.actuator[leg, j], 1]
+    limits = np.array(m.actuator_ctrlrange[ids.actuator, 1], dtype=np.float64)   # [4, 3]
     q_home = np.tile(np.array(HOME_LEG_ANGLES), (4, 1))
     feet = np.asarray(forward_kinematics(kin, jnp.asarray(q_home, jnp.float32)))
     radius = float(m.geom_size[ids.foot_geom[0], 0])
@@ -511,13 +497,6 @@ def _composite_inertia(m: mujoco.MjModel, ids: RobotIds,
         inertia += rot @ np.diag(m.body_inertia[b]) @ rot.T
         inertia += m.body_mass[b] * (r @ r * np.eye(3) - np.outer(r, r))
     return com, inertia
-
-
-def collision_pairs(m: mujoco.MjModel) -> list[tuple[str, str]]:
-    """The geom pairs that MJX checks for contact every step, as (name, name)."""
-    def name(g):
-        return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
-    return [(name(g1), name(g2)) for g1, g2, _ in _mjx_collision.geom_pairs(m)]
 
 
 def joint_pd_torques(q: jax.Array, dq: jax.Array, q_ref: jax.Array, kp: float, kd: float,
@@ -618,36 +597,3 @@ def _settle(robot: Robot, seconds: float) -> np.ndarray:
         d.ctrl[:] = robot.ctrl_from_leg_torques(np.asarray(tau))
         mujoco.mj_step(m, d)
     return d.qpos.copy()
-
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m mjxplan.robot``: prints the model summary and stands the robot for 2 s in MJX."""
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m mjxplan.robot", description=main.__doc__)
-    parser.add_argument("--scene", default="flat", help=f"one of {', '.join(SCENES)}")
-    args = parser.parse_args(argv)
-    if args.scene not in SCENES:
-        parser.error(f"unknown scene {args.scene!r}; expected one of {', '.join(SCENES)}")
-    from mjxplan import rollout
-
-    go2 = load(args.scene)
-    m = go2.mj_model
-    pairs = collision_pairs(m)
-    print(f"Go2 ({args.scene}): {go2.mass:.4f} kg, nq={m.nq}, nv={m.nv}, nu={m.nu}, "
-          f"timestep {m.opt.timestep * 1000:.1f} ms")
-    print(f"collision pairs checked by MJX: {len(pairs)}")
-    print("nominal stance (base frame, m):")
-    for leg, p in zip(LEGS, go2.nominal_feet):
-        print(f"  {leg}: ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f})")
-    steps = int(round(2.0 / m.opt.timestep))
-    _, base = jax.jit(lambda d: rollout.pd_hold(go2, d, steps))(rollout.init_data(go2))
-    base = np.asarray(base)
-    print(f"MJX joint-PD stand, 2 s: base height {base[-1, 2]:.4f} m, "
-          f"xy drift {np.linalg.norm(base[-1, :2] - base[steps // 2, :2]) * 100:.2f} cm")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -30,9 +30,9 @@ from flax import struct
 
 from mjxplan import controller as ctrl
 from mjxplan import gait as gait_lib
+from mjxplan import geometry
 from mjxplan import robot as robot_lib
-from mjxplan import wbc
-from mjxplan.robot import Robot, mjx
+from mjxplan.robot import Robot, RobotState, mjx
 
 from mjxplan.robot import HOLD_KD, HOLD_KP, settle_qpos  # noqa: E402  (used and re-exported)
 
@@ -98,7 +98,7 @@ def pd_hold(robot: Robot, d: mjx.Data, n_steps: int, kp: float = HOLD_KP,
 # Contact-plan rollouts.
 
 
-def robot_state(robot: Robot, d: mjx.Data) -> wbc.RobotState:
+def robot_state(robot: Robot, d: mjx.Data) -> RobotState:
     """The controller's view of an MJX data (one robot)."""
     return robot_lib.state_from_mjx(robot, d, _geom_touching(robot, d, robot.ids.foot_geom))
 
@@ -151,7 +151,7 @@ def default_rollout_config(gait: str, **overrides) -> RolloutConfig:
 
 #: Target-adjustment hook: (robot state before the cycle, current feet [4, 3], targets [4, 3],
 #: all world) -> residual [4, 3] added to the targets. ``None`` means no adjustment.
-ResidualFn = Callable[[wbc.RobotState, jax.Array, jax.Array], jax.Array]
+ResidualFn = Callable[[RobotState, jax.Array, jax.Array], jax.Array]
 
 
 @struct.dataclass
@@ -159,7 +159,7 @@ class Transitions:
     """Per-transition records of one rollout (arrays ``[T, ...]``).
 
     Attributes:
-      state_before: the robot state at the start of each cycle (``wbc.RobotState`` [T]).
+      state_before: the robot state at the start of each cycle (``robot.RobotState`` [T]).
       state_after: the robot state at the end of each cycle.
       feet_before: [T, 4, 3] contact points at the start of each cycle (world).
       targets: [T, 4, 3] the plan's footholds.
@@ -177,8 +177,8 @@ class Transitions:
         cycle) with ``RolloutConfig.record_qpos`` (for animations), else None.
     """
 
-    state_before: wbc.RobotState
-    state_after: wbc.RobotState
+    state_before: RobotState
+    state_after: RobotState
     feet_before: jax.Array
     targets: jax.Array
     commanded: jax.Array
@@ -293,7 +293,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
             jnp.where(phase.in_stance[:, None], pts, carry.lifted[n, legs]))
         # Failure flags.
         stand_z = carry.cs.footholds[n, legs, 2].mean()
-        up_z = wbc.quat_to_mat(rs.quat)[2, 2]
+        up_z = geometry.quat_to_mat(rs.quat)[2, 2]
         fallen = (rs.pos[2] - stand_z < config.min_base_height) | (up_z < np.cos(config.max_tilt))
         flags = _StepFlags(collision=jnp.any(_geom_touching(robot, d_next, body_geoms)),
                            fallen=fallen, nonfinite=~ok,
@@ -487,7 +487,7 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
             record = stance & (n >= 1) & (k == (n - 1) * cc.period_steps + td_steps + lag)
             achieved[n[record], np.where(record)[0]] = pts[record]
             lifted[n[stance], np.where(stance)[0]] = pts[stance]
-            up = wbc.quat_to_mat(rs.quat)[2, 2]
+            up = geometry.quat_to_mat(rs.quat)[2, 2]
             stand_z = np.asarray(cs.footholds)[n, np.arange(4), 2].mean()
             flags[1, c] |= bool(rs.pos[2] - stand_z < config.min_base_height
                                 or up < np.cos(config.max_tilt))

@@ -1,5 +1,4 @@
-"""Stepping-stone terrains: generation, JSON files, the MJX stone world, and batched
-verification of contact plans on them.
+"""Stepping-stone terrains: generation, JSON files and the MJX stone world.
 
 A terrain is a small pytree (``Terrain``): stone top centres, sides, a present mask, and the
 start and goal stones of the four feet. ``make`` is the paper's generator (DESIGN.md §6), a pure
@@ -13,12 +12,9 @@ Stones only collide with the feet and shanks, and MJX's broad phase keeps only t
 ``robot.STONE_PAIRS`` closest pairs per geom-type group (feet-stones, shanks-stones), so a
 physics step costs about the same whatever the stone count.
 
-``verify`` rolls whole plans out from the robot standing on the start stones and applies the plan
-success test (DESIGN.md §5): every transition succeeds (no collision, no fall, no NaN, every
-foot within ``e_max`` of its target, in 3-D, so a foot that drops off a stone fails), and after
-the settle period the four feet rest on the goal stones: the touch-down contact and the contact
-at the end of the settle period both lie on the goal stone's top face, and the foot moved less
-than ``settle_slip`` in between.
+``on_stones`` and ``stone_under`` answer where a contact point lies; ``start_qpos`` stands the
+robot on the start stones. Verifying plans on a terrain (rollouts and the plan success test)
+is ``mjxplan.verify``, which sits above the controller; this module imports ``robot`` only.
 
 Frame: world z = 0 is the nominal stone top; the ground is ``ground`` (default -0.20 m) below.
 Shape legend: ``S`` stones, ``B`` batch, ``T`` transitions, ``4`` feet (FL, FR, RL, RR).
@@ -47,9 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjxplan import controller as ctrl
 from mjxplan import robot as robot_lib
-from mjxplan import rollout as rollout_lib
 from mjxplan.robot import Robot, mjx
 
 SCHEMA = "mjxplan.terrain/1"
@@ -333,50 +327,7 @@ def start_qpos(robot: Robot, terrain: Terrain) -> tuple[jax.Array, jax.Array]:
 
 
 # --------------------------------------------------------------------------------------------
-# Verification.
-
-
-@dataclasses.dataclass(frozen=True)
-class VerifyConfig:
-    """Static settings of ``verify``.
-
-    Attributes:
-      rollout: rollout settings (gait, controller; ``settle_cycles`` >= 1 is the settle period).
-      hold_seconds: joint-PD hold on the start stones before the plan starts.
-      settle_slip: largest horizontal foot motion (m) on a goal stone from touch-down to the
-        end of the settle period.
-      top_tolerance: a foot rests on a stone when its contact point is within the top face
-        and no lower than this below the top (m).
-    """
-
-    rollout: rollout_lib.RolloutConfig
-    hold_seconds: float = 0.3
-    settle_slip: float = 0.02
-    top_tolerance: float = 0.01
-
-
-def default_verify_config(gait: str) -> VerifyConfig:
-    return VerifyConfig(rollout=rollout_lib.default_rollout_config(gait))
-
-
-@struct.dataclass
-class Verification:
-    """The outcome of one verified plan (leading ``[B]`` when batched).
-
-    Attributes:
-      success: [] plan success (every transition succeeds, every foot lands on the stone of
-        its target, and the feet rest on the goal).
-      landed: [T] every foot's achieved contact lies on the top face of its target's stone.
-      on_goal: [] the four feet rest on the goal stones after the settle period.
-      contact_error: [] mean horizontal target-to-achieved distance over the plan (m).
-      transitions: the per-transition records (``rollout.Transitions`` [T]).
-    """
-
-    success: jax.Array
-    landed: jax.Array
-    on_goal: jax.Array
-    contact_error: jax.Array
-    transitions: rollout_lib.Transitions
+# Where contact points lie.
 
 
 def on_stones(terrain: Terrain, stones: jax.Array, points: jax.Array,
@@ -394,81 +345,6 @@ def stone_under(terrain: Terrain, points: jax.Array) -> jax.Array:
     d = jnp.abs(points[..., None, :2] - terrain.centers[:, :2])              # [..., S, 2]
     gap = jnp.linalg.norm(jnp.maximum(d - 0.5 * terrain.sides[:, None], 0.0), axis=-1)
     return jnp.argmin(jnp.where(terrain.present, gap, jnp.inf), axis=-1)
-
-
-def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams,
-               terrain: Terrain, plan: jax.Array,
-               residual_fn: rollout_lib.ResidualFn | None = None,
-               num_transitions: int | jax.Array | None = None) -> Verification:
-    """Verifies one plan [T, 4, 3] (footholds, world contact points) on one terrain.
-
-    ``num_transitions`` (default T, may be traced): only the plan's first n transitions are
-    executed and judged, then the settle period; the skipped cycles cost nothing when n is
-    shared by a batch (see ``rollout.rollout``).
-    """
-    with jax.default_matmul_precision("highest"):      # see rollout.rollout
-        return _verify_one(robot, config, params, terrain, plan, residual_fn, num_transitions)
-
-
-def _verify_one(robot, config, params, terrain, plan, residual_fn,
-                num_transitions) -> Verification:
-    m = world_model(robot, terrain)
-    qpos, q_hold = start_qpos(robot, terrain)
-    d = rollout_lib.init_data(robot, qpos, model=m)
-    steps = int(round(config.hold_seconds / config.rollout.controller.physics_dt))
-    d, _ = rollout_lib.pd_hold(robot, d, steps, q_ref=q_hold, model=m)
-    tr = rollout_lib.rollout(robot, config.rollout, params, plan, qpos=d.qpos, qvel=d.qvel,
-                             residual_fn=residual_fn, model=m, num_transitions=num_transitions)
-    last = jnp.sum(tr.active) - 1
-    on_goal = (jnp.all(on_stones(terrain, terrain.goal, tr.achieved[last], config.top_tolerance))
-               & jnp.all(tr.slip[last] <= config.settle_slip))
-    target_stone = stone_under(terrain, tr.targets)                          # [T, 4]
-    landed = jax.vmap(lambda s, p: jnp.all(on_stones(terrain, s, p, config.top_tolerance)))(
-        target_stone, tr.achieved)
-    success = jnp.all((tr.success & landed) | ~tr.active) & on_goal
-    return Verification(success=success, landed=landed, on_goal=on_goal,
-                        contact_error=(tr.contact_error.mean(-1) * tr.active).sum()
-                        / jnp.maximum(tr.active.sum(), 1), transitions=tr)
-
-
-def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfig,
-           params: ctrl.ControllerParams | None = None,
-           residual_fn: rollout_lib.ResidualFn | None = None,
-           num_transitions: int | None = None) -> Verification:
-    """Batched verification: ``plans`` [B, T, 4, 3] on one terrain or on terrains [B].
-
-    ``num_transitions``: execute only the first n transitions of every plan (a traced scalar
-    shared by the batch: one compilation serves every n; the cycles past n + settle are
-    skipped). Default: all T.
-
-    Compiled once per (robot, config, shapes, residual_fn) and cached.
-
-    Returns:
-      ``Verification`` with leading axis B.
-    """
-    params = ctrl.default_params(robot) if params is None else params
-    batched_terrain = terrain.centers.ndim == 3
-    fn = verify_function(robot, config, residual_fn, batched_terrain)
-    plans = jnp.asarray(plans, jnp.float32)
-    n = plans.shape[1] if num_transitions is None else num_transitions
-    return fn(params, terrain, plans, jnp.asarray(n, jnp.int32))
-
-
-_VERIFY_CACHE: dict = {}
-
-
-def verify_function(robot: Robot, config: VerifyConfig, residual_fn=None,
-                    batched_terrain: bool = False):
-    """The jitted, vmapped ``verify_one`` (params, terrain(s), plans [B, T, 4, 3],
-    num_transitions [] int32 shared by the batch), cached."""
-    # Configs hold arrays (not hashable): key on identity and keep the objects alive.
-    key = (id(robot), id(config), id(residual_fn), batched_terrain)
-    if key not in _VERIFY_CACHE:
-        one = functools.partial(verify_one, robot, config, residual_fn=residual_fn)
-        fn = jax.jit(jax.vmap(lambda prm, t, p, n: one(prm, t, p, num_transitions=n),
-                              in_axes=(None, 0 if batched_terrain else None, 0, None)))
-        _VERIFY_CACHE[key] = (robot, config, residual_fn, fn)
-    return _VERIFY_CACHE[key][-1]
 
 
 # --------------------------------------------------------------------------------------------

@@ -5,7 +5,9 @@ target-adjustment network on a collected dataset, writes Orbax checkpoints and a
     python -m mjxplan.train --data data/jump data/jump_level --networks predictor --out runs/p
 
 Validation: the last ``--val-transitions`` rows of the dataset (whole environments' plans, as
-rows are stored environment-major), or a separate ``--val-data`` directory. With several
+rows are stored environment-major), or a separate ``--val-data`` directory. The default size is
+the paper's 13 000 where the dataset has room for it, else the paper's share, 1/11 of the rows
+(``default_val_transitions``: 130 000 train + 13 000 validation is 1/11). With several
 ``--data`` directories (one gait) the networks train on their union, and each gives the
 share of the validation rows that its size is of the whole. Training: Optax Adam,
 learning rate ``--lr`` decayed by ``--decay`` per epoch, mini-batches of ``--batch-size``, Gaussian
@@ -45,8 +47,22 @@ class TrainConfig:
     batch_size: int = 512
     noise_var: float = 1e-4
     seed: int = 0
-    val_transitions: int = 13000
+    val_transitions: int | None = None        # None: ``default_val_transitions`` of the rows
     threshold: float = 0.65
+
+
+#: The paper's validation set: 13 000 of 143 000 transitions (1/11 of the data).
+PAPER_VAL_TRANSITIONS = 13000
+VAL_FRACTION = 1 / 11
+
+
+def default_val_transitions(rows: int) -> int:
+    """The default validation size of a dataset of ``rows`` rows.
+
+    The paper's 13 000 when the dataset is large enough to keep the paper's share (143 000
+    rows or more), else that share, ``round(rows / 11)``; at least 1.
+    """
+    return max(1, min(PAPER_VAL_TRANSITIONS, round(rows * VAL_FRACTION)))
 
 
 def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
@@ -79,11 +95,11 @@ def roc_curve(labels: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.nd
     return fpr, tpr
 
 
-def _split(arrays: dict[str, np.ndarray], n_val: int):
+def _split(arrays: dict[str, np.ndarray], n_val: int, name: str = "the dataset"):
     n = len(arrays["label"])
     if not 0 < n_val < n:
-        raise ValueError(f"--val-transitions {n_val} must be between 1 and the dataset's "
-                         f"{n - 1} rows")
+        raise ValueError(f"{name}'s share of the validation rows, {n_val:,}, must be between 1 "
+                         f"and {n - 1:,} (it has {n:,} rows, at least one to train on)")
     return ({k: v[:n - n_val] for k, v in arrays.items()},
             {k: v[n - n_val:] for k, v in arrays.items()})
 
@@ -108,12 +124,29 @@ def load_union(data) -> tuple[list[dict[str, np.ndarray]], list[dict[str, Any]]]
     return [a for a, _ in loaded], [m for _, m in loaded]
 
 
-def split_union(parts: list[dict[str, np.ndarray]], n_val: int):
+def split_union(parts: list[dict[str, np.ndarray]], n_val: int | None, names=None):
     """Training and validation rows of several datasets: each gives the last rows of its
-    share (its size over the total) of ``n_val``."""
+    share (its size over the total) of ``n_val`` (None: ``default_val_transitions`` of the
+    total).
+
+    Raises:
+      ValueError: ``n_val`` leaves no rows to train on, or a dataset's share none.
+    """
     sizes = [len(p["label"]) for p in parts]
-    shares = [round(n_val * n / sum(sizes)) for n in sizes]
-    pairs = [_split(p, max(k, 1)) for p, k in zip(parts, shares)]
+    total = sum(sizes)
+    if n_val is None:
+        n_val = default_val_transitions(total)
+    if total < 2:
+        raise ValueError(f"the dataset has {total:,} rows; training needs at least 2 (one to "
+                         "train on, one to validate)")
+    if not 0 < n_val < total:
+        # The rows are exactly the transitions collect reported (dataset.load keeps the
+        # manifest's count); the bound is one less, so that one row is left to train on.
+        raise ValueError(f"--val-transitions {n_val:,} must be between 1 and {total - 1:,}: "
+                         f"the dataset has {total:,} rows and training needs at least one")
+    shares = [round(n_val * n / total) for n in sizes]
+    names = names or [f"dataset {i + 1}" for i in range(len(parts))]
+    pairs = [_split(p, max(k, 1), str(d)) for p, k, d in zip(parts, shares, names)]
     return _concat([t for t, _ in pairs]), _concat([v for _, v in pairs])
 
 
@@ -140,8 +173,18 @@ def _stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
-        config: TrainConfig, log=None) -> tuple[networks.TrainedModel, dict[str, list]]:
-    """Trains one network; returns it and the per-epoch training / validation losses."""
+        config: TrainConfig, on_epoch=None) -> tuple[networks.TrainedModel, dict[str, list]]:
+    """Trains one network.
+
+    Args:
+      on_epoch: called as ``on_epoch(kind, epoch, epochs, stats)`` once before training
+        (epoch 0, ``stats`` empty: the first epoch also compiles) and after every epoch
+        (``stats``: the latest ``train_loss``, ``val_loss`` and, for the classifier,
+        ``val_accuracy``); the CLI's progress bar.
+
+    Returns:
+      The model and its per-epoch history (the same keys as ``stats``, lists).
+    """
     net_cfg = networks.default_network_config(kind)
     x_mean, x_std = _stats(x)
     if kind == "classifier":
@@ -154,7 +197,8 @@ def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.nd
     key_init, key_train = jax.random.split(jax.random.key(config.seed))
     params = networks.init_params(net_cfg, key_init)
     n = len(x)
-    steps = max(n // config.batch_size, 1)
+    batch_size = min(config.batch_size, n)     # a tiny dataset: one full batch per epoch
+    steps = max(n // batch_size, 1)
     schedule = optax.exponential_decay(config.lr, transition_steps=steps,
                                        decay_rate=config.decay, staircase=True)
     opt = optax.adam(schedule)
@@ -173,8 +217,8 @@ def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.nd
     @jax.jit
     def epoch(params, opt_state, key):
         k_perm, k_noise = jax.random.split(key)
-        perm = jax.random.permutation(k_perm, n)[:steps * config.batch_size]
-        batches = perm.reshape(steps, config.batch_size)
+        perm = jax.random.permutation(k_perm, n)[:steps * batch_size]
+        batches = perm.reshape(steps, batch_size)
         noise_keys = jax.random.split(k_noise, steps)
 
         def step(carry, inp):
@@ -187,16 +231,23 @@ def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.nd
 
         (params, opt_state), losses = jax.lax.scan(step, (params, opt_state),
                                                    (batches, noise_keys))
-        return params, opt_state, losses.mean(), loss_fn(params, xv, yv)
+        stats = {"train_loss": losses.mean(), "val_loss": loss_fn(params, xv, yv)}
+        if kind == "classifier":
+            logits = mlp.apply({"params": params}, xv)
+            stats["val_accuracy"] = jnp.mean((logits > 0) == (yv > 0.5))
+        return params, opt_state, stats
 
-    history = {"train_loss": [], "val_loss": []}
+    history: dict[str, list] = {}
     keys = jax.random.split(key_train, config.epochs)
+    if on_epoch is not None:
+        on_epoch(kind, 0, config.epochs, {})
     for e in range(config.epochs):
-        params, opt_state, tl, vl = epoch(params, opt_state, keys[e])
-        history["train_loss"].append(float(tl))
-        history["val_loss"].append(float(vl))
-        if log:
-            log(f"{kind} epoch {e + 1}/{config.epochs}: train {float(tl):.4f}  val {float(vl):.4f}")
+        params, opt_state, stats = epoch(params, opt_state, keys[e])
+        stats = {k: float(v) for k, v in stats.items()}
+        for k, v in stats.items():
+            history.setdefault(k, []).append(v)
+        if on_epoch is not None:
+            on_epoch(kind, e + 1, config.epochs, stats)
     model = networks.TrainedModel(params=params, x_mean=jnp.asarray(x_mean),
                                   x_std=jnp.asarray(x_std), y_mean=jnp.asarray(y_mean),
                                   y_std=jnp.asarray(y_std), config=net_cfg)
@@ -238,18 +289,28 @@ def predictor_metrics(model: networks.TrainedModel, x: np.ndarray,
 
 
 def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
-          val_data: str | Path | None = None, kinds=networks.KINDS, log=print) -> dict[str, Any]:
+          val_data: str | Path | None = None, kinds=networks.KINDS,
+          on_epoch=None) -> dict[str, Any]:
     """Trains the networks on ``data`` (a dataset directory or a list of them, one gait),
-    writes ``out/{classifier,predictor}`` and ``out/metrics.json``; returns the metrics."""
+    writes ``out/{classifier,predictor}`` and ``out/metrics.json``; returns the metrics.
+
+    Args:
+      on_epoch: per-epoch callback, see ``fit`` (library code never prints).
+
+    Raises:
+      ValueError: the validation size does not fit the data (one-line message).
+    """
     parts, manifests = load_union(data)
     manifest = manifests[0]
+    data_names = [str(data)] if isinstance(data, (str, Path)) else [str(d) for d in data]
     if val_data is not None:
         tr, va = _concat(parts), dataset.load(val_data)[0]
     else:
-        tr, va = split_union(parts, config.val_transitions)
+        tr, va = split_union(parts, config.val_transitions, data_names)
+        # Record the size used, not None: checkpoints and metrics.json describe the run.
+        config = dataclasses.replace(config, val_transitions=int(len(va["label"])))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    data_names = [str(data)] if isinstance(data, (str, Path)) else [str(d) for d in data]
     metrics: dict[str, Any] = {"data": ", ".join(data_names), "gait": manifest.get("gait"),
                                "train_transitions": int(len(tr["label"])),
                                "val_transitions": int(len(va["label"])),
@@ -263,13 +324,13 @@ def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
         t0 = time.perf_counter()
         if kind == "classifier":
             model, hist = fit(kind, tr["features"], tr["label"], va["features"], va["label"],
-                              config, log)
+                              config, on_epoch)
             m = classifier_metrics(model, va["features"], va["label"], config.threshold)
             m["train"] = classifier_metrics(model, tr["features"], tr["label"], config.threshold)
         else:
             x, y = _predictor_xy(tr)
             xv, yv = _predictor_xy(va)
-            model, hist = fit(kind, x, y, xv, yv, config, log)
+            model, hist = fit(kind, x, y, xv, yv, config, on_epoch)
             model = model.replace(config=dataclasses.replace(
                 model.config, height_range=networks.height_range(described)))
             m = predictor_metrics(model, xv, yv)
@@ -309,10 +370,47 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--networks", default="classifier,predictor",
                    help="which networks to train (default %(default)s)")
     for f in dataclasses.fields(TrainConfig):
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default,
+        flag = f"--{f.name.replace('_', '-')}"
+        if f.name == "val_transitions":
+            p.add_argument(flag, type=cli.integer(flag, True), default=None,
+                           help=f"validation rows (default: {PAPER_VAL_TRANSITIONS:,}, or 1/11 "
+                                f"of the rows for datasets under "
+                                f"{round(PAPER_VAL_TRANSITIONS / VAL_FRACTION):,})")
+            continue
+        p.add_argument(flag, type=type(f.default), default=f.default,
                        help="(default %(default)s)")
     p.add_argument("--plots", action="store_true", help="loss and ROC PNGs (viz extra)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+class _ProgressBars:
+    """``fit``'s per-epoch callback for the CLI: one tqdm bar per network (as collect's), its
+    postfix the latest losses and validation accuracy."""
+
+    def __init__(self):
+        self.bars = {}
+
+    def __call__(self, kind: str, epoch: int, epochs: int, stats: dict[str, float]) -> None:
+        if kind not in self.bars:
+            from tqdm import tqdm
+            self.bars[kind] = tqdm(total=epochs, unit="epoch", desc=f"train {kind}",
+                                   file=sys.stderr)
+        bar = self.bars[kind]
+        if not stats:                            # epoch 0: the bar shows while compiling
+            return
+        postfix = {"train": f"{stats['train_loss']:.4f}", "val": f"{stats['val_loss']:.4f}"}
+        if "val_accuracy" in stats:
+            postfix["val acc"] = f"{stats['val_accuracy']:.3f}"
+        bar.set_postfix(postfix, refresh=False)
+        bar.update(1)
+        if epoch == epochs:
+            self.close(kind)
+
+    def close(self, kind: str | None = None) -> None:
+        for k in [kind] if kind else list(self.bars):
+            if k in self.bars:
+                self.bars.pop(k).close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -327,15 +425,20 @@ def main(argv: list[str] | None = None) -> int:
     if config.epochs <= 0 or config.batch_size <= 0 or config.lr <= 0:
         print("error: --epochs, --batch-size and --lr must be positive", file=sys.stderr)
         return 2
+    bars = None if args.no_progress else _ProgressBars()
     try:
-        m = train(args.data, args.out, config, args.val_data, kinds,
-                  log=lambda s: print(s, file=sys.stderr, flush=True))
+        m = train(args.data, args.out, config, args.val_data, kinds, on_epoch=bars)
         if args.plots:
             for p in plots(args.out, args.data, config):
                 print(f"wrote {p}")
     except (dataset.DatasetError, networks.CheckpointError, ValueError) as e:
+        if bars is not None:
+            bars.close()                         # the error line after the bar, not inside it
         print(f"error: {e}", file=sys.stderr)
         return 2
+    finally:
+        if bars is not None:
+            bars.close()
     print(f"trained on {m['train_transitions']:,} transitions, validated on "
           f"{m['val_transitions']:,} ({m['gait']}); checkpoints in {args.out}")
     if "classifier" in m:

@@ -22,27 +22,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from mjxplan import robot as robot_lib
-from mjxplan.mpc import skew
+from mjxplan.geometry import quat_to_mat, skew
 from mjxplan.robot import RobotState
-
-
-def quat_to_mat(quat: jax.Array) -> jax.Array:
-    """[4] unit quaternion (w, x, y, z) -> [3, 3] rotation matrix."""
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def quat_to_euler(quat: jax.Array) -> jax.Array:
-    """[4] quaternion -> [3] roll, pitch, yaw (Z-Y-X convention)."""
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return jnp.stack([roll, pitch, yaw])
 
 
 @struct.dataclass

@@ -98,6 +98,50 @@ def test_damaged_shard_is_reported(collected, tmp_path):
         dataset.load(d)
 
 
+def _tiny_argv(out):
+    """``python -m mjxplan.collect`` arguments of ``TINY`` (its compiled collector is cached)."""
+    return ["--gait", TINY.gait, "--transitions", str(TINY.transitions),
+            "--num-envs", str(TINY.num_envs), "--plan-length", str(TINY.plan_length),
+            "--seed", str(TINY.seed), "--out", str(out), "--no-progress"]
+
+
+@pytest.fixture
+def no_persistent_cache(monkeypatch):
+    """The CLIs' ``main`` turns on JAX's persistent cache; keep the test process's config."""
+    from mjxplan import cli
+    monkeypatch.setattr(cli, "enable_compilation_cache", lambda: None)
+
+
+def test_rerun_of_a_finished_collection_says_nothing_to_do(collected, capsys,
+                                                           no_persistent_cache):
+    assert collect.main(_tiny_argv(collected / "full")) == 0
+    out = capsys.readouterr().out
+    assert out.strip() == (f"{collected / 'full'}: all {TINY.rounds} shards already present "
+                           f"({TINY.transitions} transitions); nothing to do"), out
+    assert "nan" not in out
+
+
+def test_readme_collect_then_train(collected, tmp_path, capsys, no_persistent_cache):
+    """The README's pair, ``collect ... --out data/jump_small`` then ``train --data
+    data/jump_small --out runs/jump``, at tiny sizes and the default validation size (which
+    must fit a dataset smaller than the paper's 13 000 validation rows)."""
+    data, run = tmp_path / "data" / "jump_small", tmp_path / "runs" / "jump"
+    assert collect.main(_tiny_argv(data)) == 0
+    out = capsys.readouterr().out
+    assert [l.split()[-1] for l in out.splitlines() if l.split()[0] == "transitions"] == \
+        [str(TINY.transitions)], out
+    assert train.main(["--data", str(data), "--out", str(run), "--epochs", "2",
+                       "--batch-size", "4"]) == 0
+    out, err = capsys.readouterr()
+    n_val = train.default_val_transitions(TINY.transitions)
+    assert (f"trained on {TINY.transitions - n_val} transitions, validated on {n_val}"
+            in out), out
+    assert "error" not in err, err
+    for kind in ("classifier", "predictor"):
+        assert networks.load(run / kind, kind).config.kind == kind
+    assert json.loads((run / "metrics.json").read_text())["val_transitions"] == n_val
+
+
 @pytest.mark.parametrize("args,expect", [
     (["--gait", "gallop"], "unknown gait"),
     (["--transitions", "0"], "must be positive"),
@@ -120,7 +164,7 @@ def test_collect_cli_bad_arguments(tmp_path, args, expect):
 def trained(collected):
     out = collected / "run"
     cfg = train.TrainConfig(epochs=2, batch_size=4, val_transitions=3)
-    m = train.train(collected / "full", out, cfg, log=None)
+    m = train.train(collected / "full", out, cfg)
     return out, m
 
 
@@ -161,14 +205,14 @@ def test_training_on_a_union_of_datasets(collected, tmp_path):
     cfg = train.TrainConfig(epochs=1, batch_size=4, val_transitions=4)
     n = len(dataset.load(collected / "full")[0]["label"])
     m = train.train([collected / "full", collected / "full"], tmp_path / "u", cfg,
-                    kinds=("predictor",), log=None)
+                    kinds=("predictor",))
     assert m["train_transitions"] == 2 * (n - 2) and m["val_transitions"] == 4
     other = tmp_path / "other"
     shutil.copytree(collected / "full", other)
     manifest = json.loads((other / "manifest.json").read_text())
     (other / "manifest.json").write_text(json.dumps({**manifest, "gait": "trot"}))
     with pytest.raises(ValueError, match="different gaits"):
-        train.train([collected / "full", other], tmp_path / "v", cfg, log=None)
+        train.train([collected / "full", other], tmp_path / "v", cfg)
 
 
 def test_checkpoint_errors_are_one_line(trained, tmp_path):

@@ -1,5 +1,5 @@
 """experiments/: per-cell summaries of the sweep CSV, resumable bookkeeping, CLI errors (no
-search runs here: the searches themselves are tested in test_search.py)."""
+search runs here: the searches themselves are tested in test_search_*.py)."""
 
 import math
 import signal
@@ -9,14 +9,15 @@ import sys
 import pytest
 
 from experiments import heuristics, stone_size_sweep, sweep
+from mjxplan import records
 
 
 def _rows(path, cell, outcomes):
-    """Writes one CSV row per (seed, success, rollouts, seconds, error cm) like sweep.run."""
+    """Writes one record per (seed, success, rollouts, seconds, error cm) like sweep.run."""
     for seed, ok, rollouts, seconds, err in outcomes:
-        sweep._append(path, sweep.FIELDS, [*cell.key()[:2], "7.00", cell.method,
-                                           str(cell.adjust), *cell.key()[3:], seed, int(ok), 3,
-                                           rollouts, rollouts, seconds, err, "cpu"])
+        records.append(path, records.SearchRecord(
+            seed, cell.gait, cell.size_ratio, cell.pruning, cell.adjust, cell.alpha, cell.beta,
+            ok, 3, rollouts, rollouts, seconds, float(err) if err else math.nan, device="cpu"))
 
 
 def test_summary_means_are_over_successful_searches(tmp_path):
@@ -24,12 +25,12 @@ def test_summary_means_are_over_successful_searches(tmp_path):
     cell = sweep.Cell("jump", 0.5, "dyn+adjust")
     _rows(path, cell, [(0, True, 1, 1.0, "0.2"), (1, True, 3, 3.0, "0.4"),
                        (2, False, 9, 50.0, "")])
-    s = sweep.summarize(sweep.read_rows(path))[cell.key()]
+    s = sweep.summarize(records.read(path))[cell.key()]
     assert s.searches == 3 and math.isclose(s.success_pct, 200 / 3)
     assert s.rollouts == 2 and s.seconds == 2 and math.isclose(s.contact_error_cm, 0.3)
-    assert sweep.summarize(sweep.read_rows(path), seeds={2})[cell.key()].success_pct == 0
+    assert sweep.summarize(records.read(path), seeds={2})[cell.key()].success_pct == 0
     _rows(path, cell, [(1, False, 7, 9.0, "")])            # seed 1 again: the first row counts
-    assert sweep.summarize(sweep.read_rows(path))[cell.key()] == s
+    assert sweep.summarize(records.read(path))[cell.key()] == s
     assert cell.pruning == "dyn" and cell.adjust
 
 
@@ -66,20 +67,20 @@ def test_sweep_time_counts_concurrent_runs_once(tmp_path):
     runs = sweep.runs_path(path)
     for date, secs in (("2026-12-13 10:00:00", 100), ("2026-12-13 10:00:30", 60),
                        ("2026-12-13 10:05:00", 10), ("2026-12-13 09:00", 7)):
-        sweep._append(runs, sweep.RUN_FIELDS, [date, "gpu", "abc", "jump", "True", "0.5",
+        records.append_row(runs, sweep.RUN_FIELDS, [date, "gpu", "abc", "jump", "True", "0.5",
                                                "dyn", "0/0", 1, 1, 1, secs, 0])
     seconds, machines = sweep.sweep_seconds(path)
     assert seconds == 100 + 30 + 10 + 7 and machines == ["gpu"]
     assert "verification budget per search: none." in sweep.footer(path, "Sweep")
-    sweep._append(runs, sweep.RUN_FIELDS, ["2026-12-13 11:00:00", "gpu", "abc", "jump", "True",
+    records.append_row(runs, sweep.RUN_FIELDS, ["2026-12-13 11:00:00", "gpu", "abc", "jump", "True",
                                            "0.5", "dyn", "0/0", 1, 1, 1, 5, 0, 32])
     assert "budget per search: 32 rollouts / none." in sweep.footer(path, "Sweep")
     assert "lock step" not in sweep.footer(path, "Sweep")
-    sweep._append(runs, sweep.RUN_FIELDS, ["2026-12-13 12:00:00", "gpu", "abc", "jump", "True",
+    records.append_row(runs, sweep.RUN_FIELDS, ["2026-12-13 12:00:00", "gpu", "abc", "jump", "True",
                                            "0.5", "dyn", "0/0", 2, 8, 1, 13, 0, ""])
     for seed in (0, 1, 1):                              # seed 1 twice: counted once
-        sweep._append(path, sweep.FIELDS, ["jump", "0.5", "7.00", "dyn", "False", "0", "0",
-                                           seed, 1, 1, 1, 1, "1.0", "0.1", "gpu"])
+        records.append(path, records.SearchRecord(seed, "jump", 0.5, "dyn", False, 0, 0, True,
+                                                  1, 1, 1, 1.0, 0.1, device="gpu"))
     assert ("up to 8 at once" in sweep.footer(path, "Sweep")
             and "2 searches in that wall time, 82.50 s each" in sweep.footer(path, "Sweep"))
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from mjxplan import robot as robot_lib
+from mjxplan import stand
 
 
 def test_total_mass(go2):
@@ -29,7 +30,7 @@ def test_ids_follow_leg_order(go2):
 
 def test_collision_pairs_only_robot_against_world(go2):
     m = go2.mj_model
-    pairs = robot_lib.collision_pairs(m)
+    pairs = stand.collision_pairs(m)
     print(f"\nMJX collision pairs ({len(pairs)}): {pairs}")
     robot_geoms = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in go2.ids.collision_geoms}
     assert robot_geoms == {"trunk"} | {f"{leg}_{part}" for leg in robot_lib.LEGS
@@ -38,6 +39,16 @@ def test_collision_pairs_only_robot_against_world(go2):
     for a, b in pairs:
         assert "floor" in (a, b), f"self-collision pair {a}-{b}"
         assert ({a, b} - {"floor"}) <= robot_geoms
+
+
+def test_stand_rejects_unknown_scene(capsys):
+    """``python -m mjxplan.stand --scene x``: a one-line usage error, before any loading."""
+    with pytest.raises(SystemExit) as exc:
+        stand.main(["--scene", "moon"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == ("python -m mjxplan.stand: error: unknown scene 'moon'; expected one of "
+                       + ", ".join(robot_lib.SCENES))
 
 
 def test_home_keyframe_stands(go2):

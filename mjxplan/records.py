@@ -1,0 +1,319 @@
+"""One schema for search results, written by the search CLI, the experiments and the benchmarks.
+
+A ``SearchRecord`` is one search: its setting (gait, stone size, method, adjustment, heuristic
+weights), its outcome (success, iterations, verification rollouts and calls, wall time, contact
+error, the stone plan) and where it ran (device, commit). Records are rows of a CSV with the
+header ``FIELDS``; ``append`` writes one under an exclusive lock, so several processes may fill
+one file, and ``done_keys`` gives what a rerun skips (the resume key ``key``). A search that ran
+twice (overlapping processes) counts once: ``unique`` keeps the first.
+
+``plan_json`` is the plan file of one search (``schema`` ``mjxplan.plan/1``).
+
+Files written before this schema (the experiments' CSVs with method labels like
+``dyn+adjust`` and no plan or commit) are converted once by
+``python -m mjxplan.records upgrade FILE.csv ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import fcntl
+import functools
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from mjxplan import terrain as terrain_lib
+
+FIELDS = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
+          "beta", "success", "iterations", "verification_rollouts", "verification_calls",
+          "wall_seconds", "contact_error_cm", "plan", "device", "commit")
+#: The fields that identify a search setting and seed: a rerun skips a row's key.
+KEY_FIELDS = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta")
+PLAN_SCHEMA = "mjxplan.plan/1"
+_BASE_SIDE = terrain_lib.TerrainConfig().base_side       # m, the side of a ratio-1 stone
+
+
+def method_label(method: str, adjust: bool) -> str:
+    """The figure's label of a pruning method with or without adjustment: "dyn+adjust"."""
+    return method + ("+adjust" if adjust else "")
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchRecord:
+    """One search, as a CSV row.
+
+    Attributes:
+      env_seed: the terrain's seed (None for a terrain file).
+      gait: jump or trot.
+      size_ratio: stone side / 0.14 m.
+      method: kin or dyn (pruning).
+      adjust: learned target adjustment in verification.
+      alpha, beta: heuristic weights.
+      success: a verified plan was found.
+      iterations, verification_rollouts, verification_calls: the search's counts.
+      wall_seconds: search time, compilation apart.
+      contact_error_cm: mean contact error of the verified plan (NaN without one).
+      plan: [T, 4] stone indices of the verified plan, or None.
+      device: the JAX device kind (e.g. "cpu", "NVIDIA H100 80GB HBM3").
+      commit: the git commit that ran it.
+    """
+
+    env_seed: int | None
+    gait: str
+    size_ratio: float
+    method: str
+    adjust: bool
+    alpha: float
+    beta: float
+    success: bool
+    iterations: int
+    verification_rollouts: int
+    verification_calls: int
+    wall_seconds: float
+    contact_error_cm: float
+    plan: list | None = None
+    device: str = ""
+    commit: str = ""
+
+    @classmethod
+    def from_result(cls, result, env_seed: int | None, gait: str, size_ratio: float,
+                    method: str, adjust: bool, alpha: float, beta: float,
+                    device: str | None = None) -> "SearchRecord":
+        """The record of a ``search.SearchResult``."""
+        return cls(env_seed, gait, float(size_ratio), method, bool(adjust), float(alpha),
+                   float(beta), bool(result.success), int(result.iterations),
+                   int(result.verification_rollouts), int(result.verification_calls),
+                   float(result.wall_seconds), 100.0 * float(result.contact_error),
+                   None if result.plan is None else np.asarray(result.plan).tolist(),
+                   device_kind() if device is None else device, commit())
+
+    @property
+    def label(self) -> str:
+        """``method_label`` of this record."""
+        return method_label(self.method, self.adjust)
+
+    def row(self) -> list[str]:
+        """The CSV row (``FIELDS`` order)."""
+        err = self.contact_error_cm
+        seed, gait, ratio, method, adjust, alpha, beta = self.key()
+        return [seed, gait, ratio, f"{100 * self.size_ratio * _BASE_SIDE:.2f}", method,
+                adjust, alpha, beta, str(int(self.success)),
+                str(self.iterations), str(self.verification_rollouts),
+                str(self.verification_calls), f"{self.wall_seconds:.3f}",
+                "" if math.isnan(err) else f"{err:.3f}",
+                "" if self.plan is None else json.dumps(self.plan), self.device, self.commit]
+
+    @classmethod
+    def from_row(cls, row: dict[str, str]) -> "SearchRecord":
+        """A record from a CSV row (``read``'s dicts)."""
+        return cls(None if row["env_seed"] == "" else int(row["env_seed"]), row["gait"],
+                   float(row["size_ratio"]), row["method"], row["adjust"] == "True",
+                   float(row["alpha"]), float(row["beta"]), row["success"] == "1",
+                   int(row["iterations"]), int(row["verification_rollouts"]),
+                   int(row["verification_calls"]), float(row["wall_seconds"]),
+                   float(row["contact_error_cm"]) if row["contact_error_cm"] else math.nan,
+                   json.loads(row["plan"]) if row.get("plan") else None,
+                   row.get("device", ""), row.get("commit", ""))
+
+    def key(self) -> tuple[str, ...]:
+        """The resume key (``KEY_FIELDS`` as written)."""
+        return key(self.env_seed, self.gait, self.size_ratio, self.method, self.adjust,
+                   self.alpha, self.beta)
+
+
+def key(env_seed: int | None, gait: str, size_ratio: float, method: str, adjust: bool,
+        alpha: float, beta: float) -> tuple[str, ...]:
+    """The resume key of a search setting and seed, as its CSV row writes it."""
+    return ("" if env_seed is None else str(env_seed), gait, f"{float(size_ratio):g}", method,
+            str(bool(adjust)), f"{float(alpha):g}", f"{float(beta):g}")
+
+
+def key_of(row: dict[str, str]) -> tuple[str, ...]:
+    """The resume key of a CSV row."""
+    return tuple(row[f] for f in KEY_FIELDS)
+
+
+def read(path: str | Path) -> list[dict[str, str]]:
+    """The rows of a records CSV (none when it does not exist); a file of another schema is a
+    one-line ValueError that names the upgrade command."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    with path.open() as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is not None and tuple(reader.fieldnames) != FIELDS:
+            raise ValueError(f"{path} is not a records CSV of this version; convert it with "
+                             f"python -m mjxplan.records upgrade {path}")
+        return list(reader)
+
+
+def records(path: str | Path) -> list[SearchRecord]:
+    """``read`` as ``SearchRecord``s."""
+    return [SearchRecord.from_row(r) for r in read(path)]
+
+
+def unique(rows: Iterable[dict[str, str]]) -> list[dict[str, str]]:
+    """The rows with a key seen before dropped (a search run twice counts once)."""
+    seen, out = set(), []
+    for r in rows:
+        k = key_of(r)
+        if k not in seen:
+            seen.add(k)
+            out.append(r)
+    return out
+
+
+def done_keys(path: str | Path) -> set[tuple[str, ...]]:
+    """The keys of the searches ``path`` already holds."""
+    return {key_of(r) for r in read(path)}
+
+
+def append_row(path: str | Path, fields: tuple[str, ...], row: list) -> None:
+    """Appends one CSV row (and the header to a new file) under an exclusive lock, so several
+    processes can fill the same file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a", newline="") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            w = csv.writer(f)
+            if f.seek(0, 2) == 0:
+                w.writerow(fields)
+            w.writerow(row)
+            f.flush()
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def append(path: str | Path, record: SearchRecord) -> None:
+    """Appends ``record`` to the records CSV ``path``."""
+    append_row(path, FIELDS, record.row())
+
+
+def plan_json(result, terrain_doc: dict, meta: dict) -> dict:
+    """The plan file of one search: ``meta`` (setting), the outcome and the terrain's JSON."""
+    return {"schema": PLAN_SCHEMA, **meta, "success": bool(result.success),
+            "stones": None if result.plan is None else np.asarray(result.plan).tolist(),
+            "footholds": None if result.footholds is None else
+            np.round(np.asarray(result.footholds), 6).tolist(),
+            "iterations": result.iterations,
+            "verification_rollouts": result.verification_rollouts,
+            "wall_seconds": result.wall_seconds,
+            "contact_error_m": None if math.isnan(result.contact_error) else result.contact_error,
+            "terrain": terrain_doc}
+
+
+# --------------------------------------------------------------------------------------------
+# Where it ran.
+
+
+def device_kind() -> str:
+    """The first JAX device's kind ("cpu", "NVIDIA H100 80GB HBM3")."""
+    import jax
+    return jax.devices()[0].device_kind
+
+
+def machine() -> str:
+    """'NVIDIA H100 80GB HBM3 (gpu, jax 0.11.2)' or '2-core CPU (model name, jax 0.10.2)'."""
+    import jax
+    dev = jax.devices()[0]
+    if dev.platform != "cpu":
+        return f"{dev.device_kind} ({dev.platform}, jax {jax.__version__})"
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core CPU ({cpu}, jax {jax.__version__})"
+
+
+@functools.cache
+def commit() -> str:
+    """The git commit of this source tree, read once per process (``MJXPLAN_COMMIT``
+    overrides, for copies of the tree without .git); "+dirty" when tracked files changed."""
+    if os.environ.get("MJXPLAN_COMMIT"):
+        return os.environ["MJXPLAN_COMMIT"]
+    root = Path(__file__).resolve().parent.parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, check=True,
+                             capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":!BENCHMARKS.md"],             # rows are not code
+                               cwd=root, capture_output=True, text=True).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+# --------------------------------------------------------------------------------------------
+# Converting files of the earlier schemas.
+
+#: The search CLI's earlier header, and the experiments'.
+_CLI_V0 = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta", "success",
+           "iterations", "verification_rollouts", "verification_calls", "wall_seconds",
+           "contact_error_cm", "plan")
+_SWEEP_V0 = ("gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha", "beta",
+             "env_seed", "success", "iterations", "verification_rollouts", "verification_calls",
+             "wall_seconds", "contact_error_cm", "device")
+
+
+def upgrade(path: str | Path) -> int:
+    """Rewrites a CSV of an earlier schema in this one (method labels "dyn+adjust" become
+    method "dyn" with adjust True; missing fields empty); returns the rows converted (0 for a
+    file already in this schema). A file of an unknown header is a one-line ValueError."""
+    path = Path(path)
+    with path.open() as f:
+        reader = csv.DictReader(f)
+        header = tuple(reader.fieldnames or ())
+        rows = list(reader)
+    if header == FIELDS:
+        return 0
+    if header not in (_CLI_V0, _SWEEP_V0):
+        raise ValueError(f"{path}: unknown CSV header {','.join(header)}")
+    out = []
+    for r in rows:
+        r = dict(r)
+        r["method"] = r["method"].split("+")[0]
+        if "stone_side_cm" not in r:
+            r["stone_side_cm"] = f"{100 * float(r['size_ratio']) * _BASE_SIDE:.2f}"
+        out.append([r.get(f, "") for f in FIELDS])
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(FIELDS)
+        w.writerows(out)
+    tmp.replace(path)
+    return len(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mjxplan.records upgrade FILE.csv ...``: converts result CSVs in place."""
+    p = argparse.ArgumentParser(prog="python -m mjxplan.records", description=main.__doc__)
+    p.add_argument("command", choices=["upgrade"])
+    p.add_argument("files", nargs="+")
+    args = p.parse_args(argv)
+    for name in args.files:
+        try:
+            n = upgrade(name)
+        except (OSError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"{name}: {n} rows converted" if n else f"{name}: already in this schema")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,182 @@
+"""``python -m mjxplan.search``: search and verify contact plans on stepping-stone terrains.
+
+Its flags are generated from ``PlannerConfig``, ``SearchConfig`` and ``KinematicLimits`` (help
+from their docstrings), plus what only the CLI has: which terrains, the batching, the output.
+Per terrain it prints the outcome, writes ``envN_plan.json`` (``records.plan_json``), a top-down
+PNG (viz extra) and a row of ``results.csv`` (``records``; a rerun skips finished seeds);
+``--video`` renders the verified plan as a GIF.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mjxplan import cli
+from mjxplan import networks
+from mjxplan import records
+from mjxplan import terrain as terrain_lib
+from mjxplan import verify as verify_lib
+from mjxplan.search.config import PlannerConfig, SearchConfig
+from mjxplan.search.planner import Planner
+from mjxplan.search.tree import SearchResult
+
+
+def video(planner: Planner, terrain: terrain_lib.Terrain, footholds: np.ndarray,
+          path: str, fps: float = 25.0) -> str:
+    """Re-simulates a plan's verification (footholds [T, 4, 3], with the planner's target
+    adjustment) recording the robot's pose, and renders it to the GIF ``path``."""
+    from mjxplan import video as video_lib
+    vc = planner.verify_config
+    rec = dataclasses.replace(vc, rollout=dataclasses.replace(vc.rollout, record_qpos=True))
+    v = verify_lib.verify(planner.robot, terrain, np.asarray(footholds)[None], rec,
+                          residual_fn=planner.residual_fn)
+    trace = np.asarray(v.transitions.qpos_trace[0])               # [T + settle, R, nq]
+    cc = vc.rollout.controller
+    every = max(1, int(round(1.0 / (fps * cc.replan_steps * cc.physics_dt))))
+    frames = trace.reshape(-1, trace.shape[-1])[::every]
+    fps = 1.0 / (every * cc.replan_steps * cc.physics_dt)
+    backend = video_lib.write_gif(path, terrain_lib.to_json(terrain), frames, fps)
+    ok = "verified" if bool(np.asarray(v.success)[0]) else "NOT verified on replay"
+    return f"{path} ({len(frames)} frames at {fps:.0f} fps, MUJOCO_GL={backend}; plan {ok})"
+
+
+def parser() -> cli.Parser:
+    p = cli.Parser(prog="python -m mjxplan.search",
+                   description="Search and verify a contact plan across stepping stones.")
+    p.add_argument("--env-seed", default="0", help="environment seed, range (0-99) or list")
+    p.add_argument("--terrain", help="plan on this terrain JSON file instead of a seed")
+    p.add_argument("--size-ratio", type=cli.real("--size-ratio"), default=0.5,
+                   help="stone side / 0.14 m for generated terrains (default %(default)s)")
+    cli.add_config_arguments(p, PlannerConfig, defaults={"max_candidates": None}, helps={
+        "max_candidates": "Default: decided by the backend (cli.default_batching)."})
+    cli.add_config_arguments(p, SearchConfig)
+    p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
+                   help="environments searched in lock step, their candidates verified in one "
+                        "batched call (default: 1 on a CPU, 128 on an accelerator)")
+    p.add_argument("--out", default="search_out", help="directory for plans, pictures, CSV")
+    p.add_argument("--no-picture", action="store_true", help="skip the top-down PNG")
+    p.add_argument("--video", metavar="FILE.gif",
+                   help="render the verified plan as a GIF (one environment only; MuJoCo's "
+                        "offscreen renderer, see mjxplan/video.py for the OpenGL needs)")
+    return p
+
+
+def picture(out: Path, name: str, terrain: terrain_lib.Terrain, r: SearchResult,
+            title: str) -> None:
+    """The top-down PNG of a search's plan (nothing without the viz extra)."""
+    try:
+        from mjxplan import viz
+    except ImportError:
+        return
+    tr = r.verification.transitions if r.verification is not None else None
+    start = np.asarray(terrain.centers)[np.asarray(terrain.start)][None]
+    path = None if r.footholds is None else np.concatenate([start, r.footholds])
+    got = None if tr is None else np.concatenate([start, np.asarray(tr.achieved)[:len(r.plan)]])
+    viz.terrain_png(out / f"{name}.png", terrain, path, got, r.success, title=title)
+
+
+def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchResult,
+           record: records.SearchRecord, compile_s: float, draw: bool) -> None:
+    """Prints one search's outcome and writes its plan JSON, picture and CSV row."""
+    import json
+    name = "terrain" if seed is None else f"env{seed}"
+    meta = {"env_seed": seed, "gait": record.gait, "size_ratio": record.size_ratio,
+            "method": record.method, "adjust": record.adjust, "alpha": record.alpha,
+            "beta": record.beta}
+    (out / f"{name}_plan.json").write_text(
+        json.dumps(records.plan_json(r, terrain_lib.to_json(terrain), meta)) + "\n")
+    err = "-" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.2f} cm"
+    print(f"{name}: {'plan found and verified' if r.success else 'no plan found'}; "
+          f"{r.iterations} iterations, {r.verification_rollouts} verification rollouts "
+          f"in {r.verification_calls} calls, {r.wall_seconds:.2f} s"
+          + (f" (+ {compile_s:.1f} s compile)" if compile_s else "")
+          + f", contact error {err}", flush=True)
+    if r.success:
+        print("  plan (stones FL FR RL RR): " + " -> ".join(
+            "(" + " ".join(str(int(x)) for x in row) + ")" for row in r.plan))
+    if draw:
+        picture(out, name, terrain, r, f"{name} {record.gait} {record.method}")
+    if seed is not None:
+        records.append(out / "results.csv", record)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.terrain:
+            terrains = [(None, terrain_lib.load(args.terrain))]
+        else:
+            ratio = terrain_lib.check_ratio(args.size_ratio)
+            terrains = [(s, None) for s in cli.parse_seeds(args.env_seed)]
+        if args.video and len(terrains) != 1:
+            raise ValueError("--video needs a single environment (one --env-seed or --terrain)")
+        if args.video and not args.video.lower().endswith(".gif"):
+            raise ValueError(f"--video writes a GIF; give a .gif file name, got {args.video!r}")
+        search_config = cli.config_from_args(SearchConfig, args)
+        out = Path(args.out)
+        csv_path = out / "results.csv"
+        done = records.done_keys(csv_path) if not args.terrain else set()
+        size_ratio = args.size_ratio
+        todo = []
+        for seed, terrain in terrains:
+            if seed is not None and records.key(seed, args.gait, size_ratio, args.method,
+                                                args.adjust, args.alpha, args.beta) in done:
+                print(f"env {seed}: already in {csv_path}, skipped")
+                continue
+            todo.append((seed, terrain if terrain is not None
+                         else terrain_lib.from_seed(seed, ratio)))
+        batching = cli.default_batching(len(todo), args.batch_envs, args.max_candidates)
+        config = cli.config_from_args(PlannerConfig, args,
+                                      max_candidates=batching.max_candidates)
+        cli.enable_compilation_cache()
+        num_stones = terrains[0][1].num_stones if args.terrain else 35
+        planner = Planner(config, num_stones=num_stones)
+    except (ValueError, networks.CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    results: list[SearchResult] = []
+
+    def done_one(seed, terrain, r, compile_s):
+        results.append(r)
+        record = records.SearchRecord.from_result(r, seed, args.gait, size_ratio, args.method,
+                                                  args.adjust, args.alpha, args.beta)
+        report(out, seed, terrain, r, record, compile_s, not args.no_picture)
+
+    t_start = time.perf_counter()
+    if batching.batch_envs == 1 or len(todo) == 1:
+        for seed, terrain in todo:
+            before = planner.compile_seconds
+            r = planner.search(terrain, search_config)
+            done_one(seed, terrain, r, planner.compile_seconds - before)
+    elif todo:
+        before = planner.compile_seconds
+        planner.compile_lock_step(todo[0][1], batching.batch_envs, [search_config])
+        compile_s = planner.compile_seconds - before
+        planner.search_many([t for _, t in todo], search_config, on_result=lambda i, r: done_one(
+            todo[i][0], todo[i][1], r, compile_s if i == 0 else 0.0))
+    total = time.perf_counter() - t_start - planner.compile_seconds
+    if len(todo) > 1:
+        print(f"{sum(r.success for r in results)} / {len(todo)} plans found; {total:.1f} s "
+              f"in total (compile apart: {planner.compile_seconds:.1f} s), "
+              f"{batching.batch_envs} environment(s) per batch")
+    any_found = any(r.success for r in results)
+    if args.video and any_found:                    # one environment (checked above)
+        try:
+            print(f"video: {video(planner, todo[0][1], results[0].footholds, args.video)}")
+        except RuntimeError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    elif args.video:
+        print("video: no verified plan to render", file=sys.stderr)
+    return 0 if any_found or not todo else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""The planner's two configs: what is compiled (``PlannerConfig``) and what steers one search
+(``SearchConfig``, with its ``KinematicLimits``). The search CLI's flags are generated from
+their fields (``mjxplan.cli.add_config_arguments``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjxplan import gait as gait_lib
+from mjxplan import networks
+from mjxplan.search.kinematics import KinematicLimits
+
+METHODS = ("kin", "dyn")
+
+
+def check_method(method: str) -> str:
+    """``method`` if it is one of METHODS, else a one-line ValueError."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    return method
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """What a ``Planner`` compiles: the verification rollout and its batch shape.
+
+    Attributes:
+      gait: jump or trot.
+      adjust: learned target adjustment in the verification rollouts.
+      max_transitions: the longest plan verified; shorter ones are padded (standing on the
+        goal) up to the longest plan of their verification call.
+      max_candidates: plans per search in one batched verification call: a search verifies
+        at once when this many candidates are pending. The entry points choose it per backend
+        (``cli.default_batching``): 1 on a CPU, where a rollout batch costs about its size
+        times one plan and the first candidate usually passes (seeds 0-7 at ratio 0.50:
+        median search 0.5 s with 1, 2.8 s with 8); 8 on an accelerator in lock step over
+        environments, where 8 plans cost little more than 1; 1 for one environment alone there
+        too (H200, seeds 0-9: median 2.00 s with 1, 3.01 s with 8).
+    """
+
+    gait: str = "jump"
+    adjust: bool = True
+    max_transitions: int = 8
+    max_candidates: int = 1
+
+    def __post_init__(self):
+        gait_lib.get(self.gait)
+        for name in ("max_transitions", "max_candidates"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """What steers one search (``Planner.search(terrain, config)``); changing it recompiles
+    nothing.
+
+    Attributes:
+      method: kin (kinematic pruning only) or dyn (kinematic + learned dynamic pruning).
+      alpha: weight of h_safety in the heuristic.
+      beta: weight of h_accuracy in the heuristic.
+      max_iterations: iteration budget.
+      max_rollouts: verification budget: the search ends, unsolved, once this many plans
+        have been verified (None: no cap, the paper's setting). Checked between verification
+        calls, so with several candidates per call it may overshoot by fewer than
+        max_candidates. Verification is what costs on an accelerator (about 2 s a call,
+        whatever its size), so a cap bounds the searches that would otherwise verify over a
+        thousand plans in a row and fail.
+      ucb_c: UCB exploration constant.
+      n_sim: greedy simulation steps (see mjxplan.search.tree for why 5).
+      t_feasible: pruning threshold on the feasibility score sigmoid(logit / 5).
+      iterations_per_round: iterations between batched verification calls.
+      kinematics: the kinematic envelope (``KinematicLimits``).
+    """
+
+    method: str = "dyn"
+    alpha: float = 0.0
+    beta: float = 0.0
+    max_iterations: int = 10000
+    max_rollouts: int | None = None
+    ucb_c: float = 0.01
+    n_sim: int = 5
+    t_feasible: float = networks.FEASIBLE_THRESHOLD
+    iterations_per_round: int = 16
+    kinematics: KinematicLimits = KinematicLimits()
+
+    def __post_init__(self):
+        check_method(self.method)
+
+    @property
+    def scores(self) -> bool:
+        """The search runs the learned scoring (dyn pruning, or a learned heuristic term)."""
+        return self.method == "dyn" or bool(self.alpha) or bool(self.beta)

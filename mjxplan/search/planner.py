@@ -1,0 +1,274 @@
+"""The planner: compiled verification and learned scoring, shared by every search it runs.
+
+``Planner(PlannerConfig(...))`` compiles what depends on the gait, the adjustment and the
+verification batch shape; ``planner.search(terrain, SearchConfig(...))`` searches one terrain,
+``planner.search_many(terrains, configs)`` many in lock step, their candidates verified in one
+batched call per round. A sweep over methods and heuristic weights therefore compiles once per
+gait and adjustment.
+
+Shape legend: ``E`` environments, ``K`` candidates per search and call, ``T`` transitions,
+``4`` feet.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxplan import controller as ctrl
+from mjxplan import networks
+from mjxplan import robot as robot_lib
+from mjxplan import terrain as terrain_lib
+from mjxplan import verify as verify_lib
+from mjxplan.search import kinematics, scoring, tree
+from mjxplan.search.config import PlannerConfig, SearchConfig
+from mjxplan.search.tree import SearchResult
+
+
+class Planner:
+    """Holds the compiled pieces shared across searches (networks, scoring, verification).
+
+    Args:
+      config: what is compiled.
+      classifier, predictor: the networks (default: the shipped checkpoints of the gait,
+        loaded when first needed: the predictor for the adjustment, both for learned scoring).
+      num_stones: stones per terrain (the MJX scene's size).
+    """
+
+    def __init__(self, config: PlannerConfig, classifier: networks.TrainedModel | None = None,
+                 predictor: networks.TrainedModel | None = None, num_stones: int = 35):
+        self.config = config
+        self.robot = robot_lib.load(num_stones=num_stones)
+        if config.adjust and predictor is None:
+            predictor = networks.load_default(config.gait, "predictor")
+        self.classifier, self.predictor = classifier, predictor
+        self.verify_config = verify_lib.default_verify_config(config.gait)
+        self.residual_fn = networks.adjustment_fn(predictor) if config.adjust else None
+        self.params = ctrl.default_params(self.robot)
+        self.compile_seconds = 0.0          # spent compiling so far
+        self._verify = None                 # fn(terrain, footholds [K, T, 4, 3], n)
+        self._verify_many: dict[int, Callable] = {}   # E -> the same over E terrains x K plans
+        self._scorer: scoring.Scorer | None = None
+        self._start_qpos = jax.jit(lambda t: terrain_lib.start_qpos(self.robot, t)[0])
+
+    # -- compilation ------------------------------------------------------------------------
+    def _compiled_verify(self, terrain: terrain_lib.Terrain, num_envs: int | None):
+        """AOT-compiled verification of ``max_candidates`` plans on ``terrain`` (``num_envs``
+        None) or of ``num_envs`` x ``max_candidates`` plans on as many terrains, as
+        ``fn(terrain(s), footholds [B, T, 4, 3], num_transitions)``."""
+        cfg = self.config
+        batched = num_envs is not None
+        fn = verify_lib.make_verify_fn(self.robot, self.verify_config, self.residual_fn,
+                                       batched_terrain=batched)
+        b = cfg.max_candidates * (num_envs or 1)
+        if batched:
+            terrain = jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[None], b, axis=0),
+                                   terrain)
+        plans = jnp.zeros((b, cfg.max_transitions, 4, 3), jnp.float32)
+        compiled = fn.lower(self.params, terrain, plans, jnp.zeros((), jnp.int32)).compile()
+        params = self.params
+        return lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
+                                        jnp.asarray(n, jnp.int32))
+
+    def _timed(self, t0: float) -> float:
+        dt = time.perf_counter() - t0
+        self.compile_seconds += dt
+        return dt
+
+    def compile(self, terrain: terrain_lib.Terrain,
+                configs: Sequence[SearchConfig] = ()) -> float:
+        """Compiles the verification of ``max_candidates`` plans on one terrain, the start
+        pose and, when one of ``configs`` needs it, the learned scoring; returns the seconds
+        (0 when all done)."""
+        t0 = time.perf_counter()
+        if self._verify is None:
+            self._verify = self._compiled_verify(terrain, None)
+        self._prepare(terrain, configs)
+        return self._timed(t0)
+
+    def compile_many(self, terrain: terrain_lib.Terrain, num_envs: int,
+                     configs: Sequence[SearchConfig] = ()) -> float:
+        """Compiles the verification of ``num_envs`` terrains x ``max_candidates`` plans, one
+        of ``search_many``'s batch sizes (the largest is how many searches run at once), and
+        what ``configs`` need; returns the seconds (0 when done)."""
+        t0 = time.perf_counter()
+        if num_envs not in self._verify_many:
+            self._verify_many[num_envs] = self._compiled_verify(terrain, num_envs)
+        self._prepare(terrain, configs)
+        return self._timed(t0)
+
+    def compile_lock_step(self, terrain: terrain_lib.Terrain, num_envs: int,
+                          configs: Sequence[SearchConfig] = ()) -> float:
+        """``compile_many`` for ``num_envs`` searches at once and, from 32 on, for a tail of
+        about a sixteenth of them: the last rounds of a lock-step run, when few searches are
+        left, then cost a small call rather than a full one. Returns the seconds."""
+        sizes = {num_envs} | ({-(-num_envs // 16)} if num_envs >= 32 else set())
+        return sum(self.compile_many(terrain, n, configs) for n in sorted(sizes, reverse=True))
+
+    def _prepare(self, terrain: terrain_lib.Terrain, configs: Sequence[SearchConfig]) -> None:
+        """The start pose's compilation and, for configs with learned scoring, the scorer."""
+        self.start_state(terrain)
+        if self._scorer is None and any(c.scores for c in configs):
+            classifier = self.classifier or networks.load_default(self.config.gait, "classifier")
+            predictor = self.predictor or networks.load_default(self.config.gait, "predictor")
+            self.classifier, self.predictor = classifier, predictor
+            self._scorer = scoring.Scorer(self.robot, classifier, predictor)
+            self._scorer.compile()
+
+    # -- one search's pieces ----------------------------------------------------------------
+    def start_state(self, terrain: terrain_lib.Terrain) -> tuple[np.ndarray, np.ndarray, float]:
+        """Predicted-state root: standing still on the start stones, as (state [22], base
+        position [3], yaw)."""
+        qpos = np.asarray(self._start_qpos(terrain))
+        b = self.robot.ids.qpos_base
+        q = qpos[self.robot.ids.joint_qpos].ravel()
+        state = np.concatenate([[1.0, 0, 0, 0], q, np.zeros(6)]).astype(np.float32)
+        return state, qpos[b:b + 3].astype(np.float32), 0.0
+
+    def steps(self, terrain: terrain_lib.Terrain, config: SearchConfig) -> tree.SearchSteps:
+        """One search as a generator of verification requests (``tree.run``); compile first
+        (``compile`` with ``config``)."""
+        centers = np.asarray(terrain.centers)
+        present = np.asarray(terrain.present)
+        goal = tuple(int(i) for i in np.asarray(terrain.goal))
+        start = tuple(int(i) for i in np.asarray(terrain.start))
+        graph = kinematics.KinematicGraph(self.robot, terrain, config.kinematics)
+        pc = centers[present][:, :2]
+        d_max = float(np.max(np.linalg.norm(pc[:, None] - pc[None], axis=-1)))
+        goal_idx = np.asarray(goal)
+        if config.scores and self._scorer is None:
+            raise ValueError("this search config needs learned scoring: compile the planner "
+                             "with it first (Planner.compile(terrain, [config]))")
+        scorer = self._scorer if config.scores else None
+
+        def evaluate(node: tree.Node) -> tree.Expansion:
+            """Kinematic successors, learned pruning (dyn) and heuristics, best first: the
+            goal state, then by decreasing h (selection and simulation take the first)."""
+            succ = graph.successors(node.stones)
+            if len(succ) == 0:
+                return tree.Expansion(succ, np.zeros(0))
+            h = scoring.h_goal(centers, succ, goal_idx, d_max)
+            scored = None
+            if scorer is not None:
+                scored = scorer(node.state, node.pos, node.yaw, centers[np.asarray(node.stones)],
+                                centers[succ])
+                p = scoring.h_safety(scored["logits"])
+                h = h + config.alpha * p + config.beta * scoring.h_accuracy(scored["residual"])
+                if config.method == "dyn":
+                    keep = p >= config.t_feasible
+                    succ, h = succ[keep], h[keep]
+                    scored = {k: v[keep] for k, v in scored.items()}
+            order = np.lexsort((-h, ~np.all(succ == goal_idx, axis=-1)))     # stable
+            succ, h = succ[order], h[order]
+            if scored is not None:
+                scored = {k: v[order] for k, v in scored.items()}
+            return tree.Expansion(succ, h, scored)
+
+        def reachable() -> bool:
+            return kinematics.kinematic_depth(graph.successors, start, goal,
+                                              self.config.max_transitions) is not None
+
+        state, pos, yaw = self.start_state(terrain)
+        root = tree.Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)
+        return tree.run(root, goal, centers, config, evaluate, reachable,
+                        self.config.max_transitions, self.config.max_candidates)
+
+    # -- searches ---------------------------------------------------------------------------
+    def search(self, terrain: terrain_lib.Terrain,
+               config: SearchConfig = SearchConfig()) -> SearchResult:
+        """Searches a plan on ``terrain``; the wall time excludes compilation."""
+        t0 = time.perf_counter()
+        compile_s = self.compile(terrain, [config])
+        steps = self.steps(terrain, config)
+        try:
+            request = next(steps)
+            while True:
+                request = steps.send(self._verify(terrain, request.footholds,
+                                                  request.num_transitions))
+        except StopIteration as stop:
+            result = stop.value
+        result.wall_seconds = time.perf_counter() - t0 - compile_s
+        return result
+
+    def search_many(self, terrains: Sequence[terrain_lib.Terrain],
+                    configs: SearchConfig | Sequence[SearchConfig] = SearchConfig(),
+                    on_result: Callable[[int, SearchResult], None] | None = None
+                    ) -> list[SearchResult]:
+        """Searches every terrain of ``terrains`` (same stone count) in lock step, as many at
+        once as the largest compiled batch (``compile_lock_step``; compiled for all of them
+        when none is): each round, every live search runs until it asks for a verification,
+        and all their candidates are verified in one call, of the smallest compiled batch that
+        holds them. As a search ends, the next terrain takes its place in the same round.
+
+        Args:
+          configs: one ``SearchConfig`` for all, or one per terrain (so cells of a sweep share
+            the calls).
+          on_result: ``on_result(index, result)`` as each search ends.
+
+        Returns:
+          The results in the order of ``terrains``. A result's wall time is its own search
+          time plus the whole duration of every verification call it took part in
+          (compilation apart).
+        """
+        if isinstance(configs, SearchConfig):
+            configs = [configs] * len(terrains)
+        if len(configs) != len(terrains):
+            raise ValueError(f"search_many needs one config per terrain ({len(terrains)}), "
+                             f"got {len(configs)}")
+        distinct = list(dict.fromkeys(configs))
+        if not self._verify_many:
+            self.compile_many(terrains[0], len(terrains), distinct)
+        else:
+            self.compile_many(terrains[0], max(self._verify_many), distinct)
+        sizes = sorted(self._verify_many)
+        k = self.config.max_candidates
+        results: list[SearchResult | None] = [None] * len(terrains)
+        own = [0.0] * len(terrains)
+        steps: dict[int, tree.SearchSteps] = {}
+        queue = collections.deque(range(len(terrains)))
+        replies: dict[int, verify_lib.Verification] = {}
+        requests: dict[int, tree.VerifyRequest] = {}     # this round's, filled by advance
+
+        def advance(i: int, reply) -> None:
+            t0 = time.perf_counter()
+            try:
+                requests[i] = next(steps[i]) if reply is None else steps[i].send(reply)
+                own[i] += time.perf_counter() - t0
+            except StopIteration as stop:
+                own[i] += time.perf_counter() - t0
+                results[i] = stop.value
+                results[i].wall_seconds = own[i]
+                del steps[i]
+                if on_result is not None:
+                    on_result(i, results[i])
+
+        while True:
+            requests.clear()
+            for i, reply in replies.items():
+                advance(i, reply)
+            while queue and len(requests) < sizes[-1]:
+                i = queue.popleft()
+                steps[i] = self.steps(terrains[i], configs[i])
+                advance(i, None)
+            if not requests:
+                break
+            order = list(requests)
+            size = next(s for s in sizes if s >= len(order))
+            fill = [order[j % len(order)] for j in range(size)]
+            plans = np.concatenate([requests[i].footholds for i in fill])   # [E * K, T, 4, 3]
+            tb = jax.tree.map(lambda *x: np.repeat(np.stack(x), k, axis=0),
+                              *[terrains[i] for i in fill])
+            n = max(requests[i].num_transitions for i in order)
+            t0 = time.perf_counter()
+            v = jax.tree.map(np.asarray, self._verify_many[size](tb, plans, n))
+            dt = time.perf_counter() - t0
+            replies = {}
+            for slot, i in enumerate(order):
+                own[i] += dt
+                replies[i] = jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v)
+        return results

@@ -1,0 +1,324 @@
+"""Monte Carlo tree search over stepping-stone states (the paper's Algorithms 1-2).
+
+The tree lives on the host (successor counts vary; verification dominates the cost). A node is
+the stone under each foot plus the robot state predicted there. One iteration:
+
+1. ``select``: from the root, unvisited children first (stored best first: the goal state, else
+   the highest heuristic), else the highest UCB ``W/N + C sqrt(ln N_parent / N)``.
+2. ``expand``: the node's successors (an ``Expansion``: kinematically feasible, learned-pruned
+   for ``dyn``, ordered best first) become its children.
+3. ``simulate``: ``n_sim`` greedy steps along the heuristic ``h`` (a step onto the goal state is
+   always taken when it is a successor: with alpha, beta > 0 the goal's small lead in h_goal was
+   often outweighed, measured on seed 0 at ratio 0.50: no candidate in 10 000 iterations); the
+   reward is the last maximum h*. A simulation that reaches the goal yields a candidate plan.
+   ``n_sim`` = 5 rather than the paper's ~2: on seeds 0-9 (ratio 0.50, jump, alpha 0.2, beta
+   0.4) the median number of iterations to the first candidates fell from 80 to 16.
+4. ``backup`` of the reward along the path.
+
+``run`` is the search loop as a generator: it yields a ``VerifyRequest`` when candidates are to
+be verified and receives their ``Verification``, so a caller can verify the candidates of many
+searches in one batched call (``Planner.search_many``). Candidates are gathered over
+``iterations_per_round`` iterations (or until ``max_candidates`` are pending); a failed plan
+backs up -h*, the first verified plan ends the search.
+
+When the first ``iterations_per_round`` iterations gave no candidate, a reachability check
+(``kinematic_depth``) asks whether the goal can be reached at all; when it cannot, the search
+ends there without a plan. (Run first, it cost 0.77 s of a 1-3 s search on the 2-core CPU,
+seeds 1-3 at ratio 0.50, while nearly every search finds its first candidate within a few
+iterations.)
+
+Shape legend: ``M`` successors, ``T`` transitions, ``K`` candidates per call, ``4`` feet.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, Callable, Generator
+
+import jax
+import numpy as np
+
+from mjxplan.search.config import SearchConfig
+from mjxplan.search.kinematics import pad_plan
+from mjxplan.verify import Verification
+
+
+@dataclasses.dataclass
+class Node:
+    """One search state.
+
+    Attributes:
+      stones: the stone of each foot (FL, FR, RL, RR).
+      parent: the parent's index in the tree (-1 for the root and simulation nodes).
+      h: the heuristic of the transition into this state.
+      visits, value: backup statistics (N and W of UCB).
+      children: child indices, best first; None until expanded.
+      state: [22] predicted robot state (own heading frame); pos: [3] base position (world);
+        yaw: heading (rad). Without learned scoring, the parent's.
+      dead: no live successor below (selection skips it).
+    """
+
+    stones: tuple
+    parent: int
+    h: float = 0.0
+    visits: int = 0
+    value: float = 0.0
+    children: list | None = None
+    state: Any = None
+    pos: Any = None
+    yaw: float = 0.0
+    dead: bool = False
+
+
+@dataclasses.dataclass
+class Expansion:
+    """The successors of one node, best first (the goal state, then by decreasing h).
+
+    Attributes:
+      stones: [M, 4] successor states.
+      h: [M] their heuristic.
+      predicted: with learned scoring, ``next_state`` [M, 22], ``next_pos`` [M, 3] and
+        ``next_yaw`` [M] (``scoring.score_successors``); None without.
+    """
+
+    stones: np.ndarray
+    h: np.ndarray
+    predicted: dict[str, np.ndarray] | None = None
+
+    @functools.cached_property
+    def rows(self) -> tuple[list, list, list | None]:
+        """(stones, h, next_yaw) as Python lists, converted once: per-element conversions
+        took much of a search's host time (profiled, trot, 1 500 iterations)."""
+        yaws = None if self.predicted is None else self.predicted["next_yaw"].tolist()
+        return self.stones.tolist(), self.h.tolist(), yaws
+
+
+#: ``node -> Expansion``: kinematic successors, learned pruning and heuristics.
+EvaluateFn = Callable[[Node], Expansion]
+
+
+@dataclasses.dataclass
+class VerifyRequest:
+    """Candidate plans for one batched verification call.
+
+    Attributes:
+      footholds: [K, T, 4, 3] world contact points (K = max_candidates, repeats fill the
+        batch; T = max_transitions, shorter plans stand on their goal stones).
+      num_transitions: transitions to simulate (the longest candidate's).
+    """
+
+    footholds: np.ndarray
+    num_transitions: int
+
+
+@dataclasses.dataclass
+class SearchResult:
+    """The outcome of one search.
+
+    Attributes:
+      success: a verified plan was found.
+      plan: [T, 4] stone indices of the verified plan, or None.
+      footholds: [T, 4, 3] its targets (stone centres, world).
+      iterations: MCTS iterations run.
+      verification_rollouts: plans simulated in MJX.
+      verification_calls: batched verify calls.
+      wall_seconds: search time, compile of the jitted functions excluded (set by the caller).
+      contact_error: mean contact error of the verified plan (m), NaN without one.
+      candidates_rejected: candidate plans that failed verification.
+      tree_size: nodes in the tree at the end.
+      verification: the verified plan's ``Verification``, or None.
+    """
+
+    success: bool
+    plan: np.ndarray | None
+    footholds: np.ndarray | None
+    iterations: int
+    verification_rollouts: int
+    verification_calls: int
+    wall_seconds: float
+    contact_error: float
+    candidates_rejected: int
+    tree_size: int = 0
+    verification: Any = None
+
+
+# --------------------------------------------------------------------------------------------
+# The four steps, over a list of nodes (index 0 is the root).
+
+
+def child(expansion: Expansion, k: int, parent: Node, parent_index: int) -> Node:
+    """Successor ``k`` of ``expansion`` as a node under ``parent`` (``parent_index`` -1 for a
+    simulation node outside the tree)."""
+    stones, h, yaws = expansion.rows
+    node = Node(stones=tuple(stones[k]), parent=parent_index, h=h[k])
+    if expansion.predicted is not None:
+        node.state = expansion.predicted["next_state"][k]
+        node.pos = expansion.predicted["next_pos"][k]
+        node.yaw = yaws[k]
+    else:
+        node.state, node.pos, node.yaw = parent.state, parent.pos, parent.yaw
+    return node
+
+
+def select(nodes: list[Node], ucb_c: float) -> int:
+    """The leaf to grow: from the root, a fresh child first, else the highest UCB. Marks nodes
+    whose children are all dead as dead on the way."""
+    i = 0
+    while nodes[i].children:
+        kids = [c for c in nodes[i].children if not nodes[c].dead]
+        if not kids:
+            nodes[i].dead = True
+            break
+        fresh = [c for c in kids if nodes[c].visits == 0]
+        if fresh:                         # children are stored best first
+            return fresh[0]
+        ln = math.log(max(nodes[i].visits, 1))
+        i = max(kids, key=lambda c: nodes[c].value / nodes[c].visits
+                + ucb_c * math.sqrt(ln / nodes[c].visits))
+    return i
+
+
+def expand(nodes: list[Node], i: int, expansion: Expansion) -> None:
+    """Appends ``expansion``'s successors as node ``i``'s children (dead when it has none)."""
+    node = nodes[i]
+    node.children = []
+    for k in range(len(expansion.stones)):
+        node.children.append(len(nodes))
+        nodes.append(child(expansion, k, node, i))
+    if not node.children:
+        node.dead = True
+
+
+def path_to(nodes: list[Node], i: int) -> list[tuple]:
+    """The stone states from the root to node ``i``."""
+    p = []
+    while i >= 0:
+        p.append(nodes[i].stones)
+        i = nodes[i].parent
+    return p[::-1]
+
+
+def simulate(nodes: list[Node], i: int, goal: tuple, n_sim: int,
+             evaluate: EvaluateFn) -> tuple[list[tuple], float, bool]:
+    """Greedy roll-out from node ``i``: the first (best) successor, ``n_sim`` steps at most.
+
+    Returns:
+      (the stone states from the root to where it stopped, h* the last step's heuristic,
+      whether it reached ``goal``).
+    """
+    node = nodes[i]
+    plan = path_to(nodes, i)
+    hstar = node.h
+    sim = node
+    reached = node.stones == goal
+    for _ in range(n_sim):
+        if reached:
+            break
+        if sim is node and node.children is not None:
+            kids = [nodes[c] for c in node.children if not nodes[c].dead]
+            if not kids:
+                break
+            best = kids[0]
+        else:
+            expansion = evaluate(sim)
+            if len(expansion.stones) == 0:
+                break
+            best = child(expansion, 0, sim, -1)
+        hstar = best.h
+        plan.append(best.stones)
+        sim = best
+        reached = best.stones == goal
+    return plan, hstar, reached
+
+
+def backup(nodes: list[Node], i: int, reward: float) -> None:
+    """Adds one visit and ``reward`` along the path from node ``i`` to the root."""
+    while i >= 0:
+        nodes[i].visits += 1
+        nodes[i].value += reward
+        i = nodes[i].parent
+
+
+# --------------------------------------------------------------------------------------------
+# The search loop.
+
+SearchSteps = Generator[VerifyRequest, Verification, SearchResult]
+
+
+def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
+        evaluate: EvaluateFn, reachable: Callable[[], bool], max_transitions: int,
+        max_candidates: int) -> SearchSteps:
+    """The search as a generator: yields ``VerifyRequest``s, receives their ``Verification``
+    [K], returns the ``SearchResult`` (its wall time is set by the caller).
+
+    Args:
+      root: the start state's node.
+      goal: the goal stones.
+      centers: [S, 3] stone centres (footholds of a stone plan).
+      evaluate: a node's successors (``Expansion``).
+      reachable: whether the goal is kinematically reachable (asked once, see the module
+        docstring).
+      max_transitions, max_candidates: the verification call's shape (``PlannerConfig``).
+    """
+    cfg = config
+    nodes = [root]
+    pending: list[tuple[int, tuple, float]] = []      # (leaf node, plan, h*)
+    tried: set = set()
+    stats = {"rollouts": 0, "calls": 0, "rejected": 0}
+    found = None
+
+    def verify_pending():
+        nonlocal found
+        plans = [p for _, p, _ in pending]
+        stones = np.stack([pad_plan(np.asarray(p[1:]), max_transitions) for p in plans])
+        # Always max_candidates plans per call (repeats fill the batch): one compiled shape;
+        # only the longest candidate's transitions are simulated (shorter ones stand on
+        # their goal stones meanwhile).
+        fill = np.arange(max_candidates) % len(plans)
+        footholds = centers[stones][fill]
+        v = yield VerifyRequest(footholds, max(len(p) - 1 for p in plans))
+        ok = np.asarray(v.success)
+        stats["rollouts"] += len(plans)
+        stats["calls"] += 1
+        for k, (leaf, plan, hstar) in enumerate(pending):
+            if ok[k] and found is None:
+                found = (np.asarray(plan[1:]), footholds[k][:len(plan) - 1],
+                         float(np.asarray(v.contact_error)[k]),
+                         jax.tree.map(lambda x: np.asarray(x)[k], v))
+            elif not ok[k]:
+                stats["rejected"] += 1
+                backup(nodes, leaf, -hstar)
+        pending.clear()
+
+    iteration = 0
+    budget = math.inf if cfg.max_rollouts is None else cfg.max_rollouts
+    while iteration < cfg.max_iterations and found is None and stats["rollouts"] < budget:
+        if iteration == cfg.iterations_per_round and not tried and not reachable():
+            break
+        iteration += 1
+        i = select(nodes, cfg.ucb_c)
+        if nodes[0].dead:
+            break
+        if nodes[i].stones != goal and nodes[i].children is None:
+            expand(nodes, i, evaluate(nodes[i]))
+        plan, hstar, reached = simulate(nodes, i, goal, cfg.n_sim, evaluate)
+        key = tuple(plan)
+        if reached and len(plan) - 1 <= max_transitions and key not in tried:
+            tried.add(key)                  # a candidate: its backup waits for verification
+            pending.append((i, key, hstar))
+            backup(nodes, i, hstar)
+        else:
+            backup(nodes, i, 0.0 if reached else hstar)
+        if pending and (len(pending) >= max_candidates
+                        or iteration % cfg.iterations_per_round == 0):
+            yield from verify_pending()
+    if pending and found is None and stats["rollouts"] < budget:
+        yield from verify_pending()
+    if found is not None:
+        plan, feet, err, v = found
+        return SearchResult(True, plan, feet, iteration, stats["rollouts"], stats["calls"],
+                            0.0, err, stats["rejected"], len(nodes), v)
+    return SearchResult(False, None, None, iteration, stats["rollouts"], stats["calls"],
+                        0.0, float("nan"), stats["rejected"], len(nodes))

@@ -1,0 +1,162 @@
+"""Batched verification of contact plans on stepping stones in MJX (DESIGN.md §5).
+
+``verify_one`` rolls one whole plan out from the robot standing on the start stones of a
+terrain and applies the plan success test: every transition succeeds (no collision, no fall,
+no NaN, every foot within ``e_max`` of its target, in 3-D, so a foot that drops off a stone
+fails), every foot lands on the top face of its target's stone, and after the settle period the
+four feet rest on the goal stones: the touch-down contact and the contact at the end of the
+settle period both lie on the goal stone's top face, and the foot moved less than
+``settle_slip`` in between.
+
+``make_verify_fn`` builds the jitted, vmapped batch of it (plans on one terrain, or one terrain
+per plan); callers that verify many times (the planner, the benchmarks) build it once and keep
+it. ``verify`` is the one-call convenience: it builds and compiles a fresh function each call.
+
+Shape legend: ``B`` batch, ``T`` transitions, ``4`` feet (FL, FR, RL, RR).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mjxplan import controller as ctrl
+from mjxplan import rollout as rollout_lib
+from mjxplan import terrain as terrain_lib
+from mjxplan.robot import Robot
+from mjxplan.terrain import Terrain
+
+
+@dataclasses.dataclass(frozen=True)
+class VerifyConfig:
+    """Static settings of ``verify``.
+
+    Attributes:
+      rollout: rollout settings (gait, controller; ``settle_cycles`` >= 1 is the settle period).
+      hold_seconds: joint-PD hold on the start stones before the plan starts.
+      settle_slip: largest horizontal foot motion (m) on a goal stone from touch-down to the
+        end of the settle period.
+      top_tolerance: a foot rests on a stone when its contact point is within the top face
+        and no lower than this below the top (m).
+    """
+
+    rollout: rollout_lib.RolloutConfig
+    hold_seconds: float = 0.3
+    settle_slip: float = 0.02
+    top_tolerance: float = 0.01
+
+
+def default_verify_config(gait: str) -> VerifyConfig:
+    """The verification settings of ``gait`` ("jump" or "trot")."""
+    return VerifyConfig(rollout=rollout_lib.default_rollout_config(gait))
+
+
+@struct.dataclass
+class Verification:
+    """The outcome of one verified plan (leading ``[B]`` when batched).
+
+    Attributes:
+      success: [] plan success (every transition succeeds, every foot lands on the stone of
+        its target, and the feet rest on the goal).
+      landed: [T] every foot's achieved contact lies on the top face of its target's stone.
+      on_goal: [] the four feet rest on the goal stones after the settle period.
+      contact_error: [] mean horizontal target-to-achieved distance over the plan (m).
+      transitions: the per-transition records (``rollout.Transitions`` [T]).
+    """
+
+    success: jax.Array
+    landed: jax.Array
+    on_goal: jax.Array
+    contact_error: jax.Array
+    transitions: rollout_lib.Transitions
+
+
+def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams,
+               terrain: Terrain, plan: jax.Array,
+               residual_fn: rollout_lib.ResidualFn | None = None,
+               num_transitions: int | jax.Array | None = None) -> Verification:
+    """Verifies one plan [T, 4, 3] (footholds, world contact points) on one terrain.
+
+    ``num_transitions`` (default T, may be traced): only the plan's first n transitions are
+    executed and judged, then the settle period; the skipped cycles cost nothing when n is
+    shared by a batch (see ``rollout.rollout``).
+    """
+    with jax.default_matmul_precision("highest"):      # see rollout.rollout
+        return _verify_one(robot, config, params, terrain, plan, residual_fn, num_transitions)
+
+
+def _verify_one(robot, config, params, terrain, plan, residual_fn,
+                num_transitions) -> Verification:
+    m = terrain_lib.world_model(robot, terrain)
+    qpos, q_hold = terrain_lib.start_qpos(robot, terrain)
+    d = rollout_lib.init_data(robot, qpos, model=m)
+    steps = int(round(config.hold_seconds / config.rollout.controller.physics_dt))
+    d, _ = rollout_lib.pd_hold(robot, d, steps, q_ref=q_hold, model=m)
+    tr = rollout_lib.rollout(robot, config.rollout, params, plan, qpos=d.qpos, qvel=d.qvel,
+                             residual_fn=residual_fn, model=m, num_transitions=num_transitions)
+    last = jnp.sum(tr.active) - 1
+    on_goal = (jnp.all(terrain_lib.on_stones(terrain, terrain.goal, tr.achieved[last],
+                                             config.top_tolerance))
+               & jnp.all(tr.slip[last] <= config.settle_slip))
+    target_stone = terrain_lib.stone_under(terrain, tr.targets)              # [T, 4]
+    landed = jax.vmap(lambda s, p: jnp.all(terrain_lib.on_stones(terrain, s, p,
+                                                                 config.top_tolerance)))(
+        target_stone, tr.achieved)
+    success = jnp.all((tr.success & landed) | ~tr.active) & on_goal
+    return Verification(success=success, landed=landed, on_goal=on_goal,
+                        contact_error=(tr.contact_error.mean(-1) * tr.active).sum()
+                        / jnp.maximum(tr.active.sum(), 1), transitions=tr)
+
+
+#: ``fn(params, terrain or terrains [B], plans [B, T, 4, 3], num_transitions [] int32)``.
+VerifyFn = Callable[[ctrl.ControllerParams, Terrain, jax.Array, jax.Array], Verification]
+
+
+def make_verify_fn(robot: Robot, config: VerifyConfig,
+                   residual_fn: rollout_lib.ResidualFn | None = None,
+                   batched_terrain: bool = False) -> VerifyFn:
+    """The jitted, vmapped ``verify_one`` over a batch of plans.
+
+    Args:
+      robot: loaded with the terrains' stone count (``robot.load(num_stones=S)``).
+      config: verification settings (static).
+      residual_fn: learned target adjustment inside the rollout, or None.
+      batched_terrain: the terrain argument carries a leading ``[B]`` axis (one terrain per
+        plan) instead of one terrain shared by the batch.
+
+    Returns:
+      ``fn(params, terrain(s), plans [B, T, 4, 3], num_transitions)``: ``num_transitions`` is
+      an int32 scalar shared by the batch (one compilation serves every n). Keep the function
+      to reuse its compilation; ``.lower(...).compile()`` compiles ahead of time.
+    """
+    one = functools.partial(verify_one, robot, config, residual_fn=residual_fn)
+    return jax.jit(jax.vmap(lambda prm, t, p, n: one(prm, t, p, num_transitions=n),
+                            in_axes=(None, 0 if batched_terrain else None, 0, None)))
+
+
+def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfig,
+           params: ctrl.ControllerParams | None = None,
+           residual_fn: rollout_lib.ResidualFn | None = None,
+           num_transitions: int | None = None) -> Verification:
+    """Batched verification: ``plans`` [B, T, 4, 3] on one terrain or on terrains [B].
+
+    One call, compiled anew each time (``make_verify_fn`` keeps a compiled function for
+    repeated calls; with the CLI's persistent compilation cache a repeat costs the tracing).
+
+    Args:
+      num_transitions: execute only the first n transitions of every plan (the cycles past
+        n + settle are skipped). Default: all T.
+
+    Returns:
+      ``Verification`` with leading axis B.
+    """
+    params = ctrl.default_params(robot) if params is None else params
+    fn = make_verify_fn(robot, config, residual_fn, batched_terrain=terrain.centers.ndim == 3)
+    plans = jnp.asarray(plans, jnp.float32)
+    n = plans.shape[1] if num_transitions is None else num_transitions
+    return fn(params, terrain, plans, jnp.asarray(n, jnp.int32))

@@ -1,0 +1,93 @@
+"""One search-record schema (``mjxplan.records``): rows, resume keys, locked appends, plan
+JSON, and the one-off conversion of earlier files."""
+
+import csv
+import math
+import multiprocessing
+
+import numpy as np
+import pytest
+
+from mjxplan import records
+from mjxplan.search import SearchResult
+
+
+def _record(seed=3, ok=True, **kw):
+    base = dict(env_seed=seed, gait="jump", size_ratio=0.5, method="dyn", adjust=True,
+                alpha=0.2, beta=0.4, success=ok, iterations=4, verification_rollouts=2,
+                verification_calls=2, wall_seconds=1.25, contact_error_cm=0.123 if ok else math.nan,
+                plan=[[1, 2, 3, 4]] if ok else None, device="cpu", commit="abc")
+    base.update(kw)
+    return records.SearchRecord(**base)
+
+
+def test_a_record_round_trips_through_its_row(tmp_path):
+    path = tmp_path / "r.csv"
+    for r in (_record(), _record(seed=4, ok=False)):
+        records.append(path, r)
+    back = records.records(path)
+    assert back[0] == _record()
+    assert back[1].env_seed == 4 and not back[1].success and math.isnan(back[1].contact_error_cm)
+    assert back[0].label == "dyn+adjust"
+    with path.open() as f:
+        assert tuple(next(csv.reader(f))) == records.FIELDS
+    assert records.done_keys(path) == {_record().key(), _record(seed=4).key()}
+    assert records.key(3, "jump", 0.5, "dyn", True, 0.2, 0.4) == _record().key()
+
+
+def test_from_result_records_the_outcome():
+    res = SearchResult(True, np.array([[5, 6, 7, 8]]), np.zeros((1, 4, 3)), 7, 3, 2, 0.5,
+                       0.0042, 2)
+    r = records.SearchRecord.from_result(res, 9, "trot", 0.7, "kin", False, 0, 0, device="x")
+    assert r.plan == [[5, 6, 7, 8]] and math.isclose(r.contact_error_cm, 0.42)
+    assert r.device == "x" and r.commit == records.commit()
+    doc = records.plan_json(res, {"stones": []}, {"env_seed": 9})
+    assert doc["schema"] == records.PLAN_SCHEMA and doc["stones"] == [[5, 6, 7, 8]]
+
+
+def test_unique_keeps_the_first_of_a_search_run_twice(tmp_path):
+    path = tmp_path / "r.csv"
+    records.append(path, _record(iterations=1))
+    records.append(path, _record(iterations=9))
+    rows = records.unique(records.read(path))
+    assert len(rows) == 1 and rows[0]["iterations"] == "1"
+
+
+def _append_many(path, start):
+    for seed in range(start, start + 50):
+        records.append(path, _record(seed=seed))
+
+
+def test_concurrent_appends_lose_no_row(tmp_path):
+    path = tmp_path / "r.csv"
+    procs = [multiprocessing.Process(target=_append_many, args=(path, s)) for s in (0, 50)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join()
+    rows = records.read(path)
+    assert sorted(int(r["env_seed"]) for r in rows) == list(range(100))
+
+
+def test_earlier_files_convert_once(tmp_path, capsys):
+    sweep_v0 = tmp_path / "sweep.csv"
+    sweep_v0.write_text("gait,size_ratio,stone_side_cm,method,adjust,alpha,beta,env_seed,"
+                        "success,iterations,verification_rollouts,verification_calls,"
+                        "wall_seconds,contact_error_cm,device\n"
+                        "jump,0.5,7.00,dyn+adjust,True,0,0,3,1,2,1,1,0.5,0.2,cpu\n")
+    cli_v0 = tmp_path / "cli.csv"
+    cli_v0.write_text("env_seed,gait,size_ratio,method,adjust,alpha,beta,success,iterations,"
+                      "verification_rollouts,verification_calls,wall_seconds,contact_error_cm,"
+                      "plan\n0,trot,0.7,kin,False,0,0,0,5,0,0,1.0,,\n")
+    with pytest.raises(ValueError, match="python -m mjxplan.records upgrade"):
+        records.read(sweep_v0)
+    assert records.main(["upgrade", str(sweep_v0), str(cli_v0)]) == 0
+    a, = records.records(sweep_v0)
+    assert (a.method, a.adjust, a.env_seed, a.plan) == ("dyn", True, 3, None)
+    b, = records.records(cli_v0)
+    assert b.method == "kin" and not b.success and b.size_ratio == 0.7
+    assert records.upgrade(cli_v0) == 0                       # already converted
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    assert records.main(["upgrade", str(bad)]) == 2
+    assert "unknown CSV header" in capsys.readouterr().err

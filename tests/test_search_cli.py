@@ -1,0 +1,96 @@
+"""``python -m mjxplan.search``: seeds, generated flags, exit status and one-line errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from hand_terrains import one_step_terrain
+
+from mjxplan import cli
+from mjxplan.search import PlannerConfig, SearchConfig
+from mjxplan.search.__main__ import parser
+
+
+def test_seed_lists_and_ranges():
+    assert cli.parse_seeds("7") == [7]
+    assert cli.parse_seeds("0-3") == [0, 1, 2, 3]
+    assert cli.parse_seeds("1,4,9") == [1, 4, 9]
+    for bad in ("x", "3-1", "1.5"):
+        with pytest.raises(ValueError, match="--env-seed"):
+            cli.parse_seeds(bad)
+
+
+def test_every_config_field_has_a_flag_with_help():
+    """The flags come from the configs' fields, nested KinematicLimits included, each with the
+    docstring's help; parsed flags rebuild the configs."""
+    p = parser()
+    helps = {a.dest: a.help for a in p._actions}
+    for cls in (PlannerConfig, SearchConfig):
+        for name, text in cli.attribute_docs(cls).items():
+            if name != "kinematics":
+                assert name in helps and text.split()[0] in helps[name], name
+    for name in cli.attribute_docs(SearchConfig().kinematics.__class__):
+        assert name in helps
+    args = p.parse_args(["--method", "kin", "--reach-factor", "0.7", "--no-adjust",
+                         "--max-rollouts", "3"])
+    sc = cli.config_from_args(SearchConfig, args)
+    assert sc.method == "kin" and sc.kinematics.reach_factor == 0.7 and sc.max_rollouts == 3
+    pc = cli.config_from_args(PlannerConfig, args, max_candidates=1)
+    assert not pc.adjust and pc.max_candidates == 1
+
+
+def test_default_batching_per_backend():
+    assert cli.default_batching(100, backend="cpu") == cli.Batching(1, 1)
+    assert cli.default_batching(100, backend="gpu") == cli.Batching(100, 8)
+    assert cli.default_batching(1000, backend="gpu") == cli.Batching(128, 8)
+    assert cli.default_batching(5000, max_candidates=1, backend="gpu") == cli.Batching(1024, 1)
+    assert cli.default_batching(1, backend="gpu") == cli.Batching(1, 1)
+    assert cli.default_batching(50, batch_envs=1, backend="gpu") == cli.Batching(1, 1)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "mjxplan.search", *args], capture_output=True,
+                          text=True)
+
+
+def test_cli_exit_status_1_when_no_plan(tmp_path):
+    path = tmp_path / "far.json"
+    path.write_text(json.dumps(one_step_terrain(far=1.0)))
+    r = _cli("--terrain", str(path), "--method", "kin", "--no-adjust", "--max-iterations", "50",
+             "--out", str(tmp_path / "o"), "--no-picture")
+    assert r.returncode == 1, r.stderr
+    assert "no plan found" in r.stdout
+
+
+@pytest.mark.parametrize("content,expect", [
+    ("{broken", "not valid JSON"),
+    (json.dumps({**one_step_terrain(), "present": [True] * 7 + [False]}),
+     "'goal' stone 7 is not present"),
+])
+def test_cli_bad_terrain_file_one_line_error(tmp_path, content, expect):
+    path = tmp_path / "t.json"
+    path.write_text(content)
+    r = _cli("--terrain", str(path), "--method", "kin", "--no-adjust", "--out", str(tmp_path))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["--env-seed", "abc"], "--env-seed"),
+    (["--gait", "gallop"], "unknown gait"),
+    (["--method", "magic"], "unknown method"),
+    (["--size-ratio", "3"], "out of range"),
+    (["--size-ratio", "x"], "--size-ratio"),
+    (["--env-seed", "0-1", "--video", "v.gif"], "single environment"),
+    (["--video", "v.mp4"], "GIF"),
+    (["--batch-envs", "0"], "--batch-envs"),
+    (["--max-rollouts", "x"], "--max-rollouts"),
+    (["--t-feasible", "nan"], "--t-feasible"),
+])
+def test_cli_bad_arguments_one_line_error(tmp_path, args, expect):
+    r = _cli(*args, "--out", str(tmp_path), "--no-adjust")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr

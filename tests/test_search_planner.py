@@ -1,0 +1,100 @@
+"""The planner (``mjxplan.search.planner``): searches with MJX verification on hand-made
+terrains, lock-step batches, budgets, and the learned path on the shipped checkpoints.
+
+The kinematic planner's verification is compiled once for the module (``kin`` without
+adjustment, 1 plan per call, plans of up to 2 transitions); the learned one (``dyn`` with
+adjustment) once more.
+"""
+
+import numpy as np
+import pytest
+from hand_terrains import GOAL, START, one_step_terrain
+
+from mjxplan import terrain as terrain_lib
+from mjxplan.search import Planner, PlannerConfig, SearchConfig
+
+PLANNER = PlannerConfig(adjust=False, max_candidates=1, max_transitions=2)
+KIN = SearchConfig(method="kin", max_iterations=200)
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner(PLANNER, num_stones=8)
+
+
+def test_goal_one_step_away_is_found_at_once(planner):
+    r = planner.search(terrain_lib.from_json(one_step_terrain()), KIN)
+    assert r.success, r
+    assert r.iterations <= 3 and r.verification_rollouts == 1
+    np.testing.assert_array_equal(r.plan, [GOAL])
+    assert r.contact_error < 0.02
+
+
+def test_unreachable_goal_ends_without_a_plan(planner):
+    r = planner.search(terrain_lib.from_json(one_step_terrain(far=1.0)), KIN)
+    assert not r.success and r.plan is None and r.verification_rollouts == 0
+    assert r.iterations <= KIN.max_iterations
+
+
+def test_verification_budget_ends_the_search(planner):
+    """The goal's new stones raised 15 cm: every candidate fails verification (8 of them
+    within the iteration budget, uncapped); a budget of 2 rollouts ends the search after 2."""
+    t = one_step_terrain()
+    for i in set(GOAL) - set(START):
+        t["stones"][i][2] = 0.15
+    r = planner.search(terrain_lib.from_json(t), SearchConfig(method="kin", max_iterations=200,
+                                                              max_rollouts=2))
+    assert not r.success and r.verification_rollouts == 2, r
+    assert r.iterations < KIN.max_iterations
+
+
+def test_search_many_matches_one_by_one(planner):
+    """Lock-step searches with batched verification across terrains give the one-by-one
+    results (plan found where it exists, none where the goal is out of reach), with more
+    terrains than run at once (2: the next takes a finished one's place), a smaller batch for
+    the last round (1) and a config per terrain."""
+    near, far = (terrain_lib.from_json(one_step_terrain(f)) for f in (0.0, 1.0))
+    for size in (2, 1):
+        planner.compile_many(near, size)
+    other = SearchConfig(method="kin", max_iterations=150)
+    seen = []
+    many = planner.search_many([near, far, near, near], [KIN, other, other, KIN],
+                               on_result=lambda i, r: seen.append(i))
+    assert sorted(seen) == [0, 1, 2, 3]
+    for r in (many[0], many[2], many[3]):
+        assert r.success and r.verification_rollouts == 1
+        np.testing.assert_array_equal(r.plan, [GOAL])
+        assert r.contact_error < 0.02
+    assert not many[1].success and many[1].verification_rollouts == 0
+    with pytest.raises(ValueError, match="one config per terrain"):
+        planner.search_many([near, far], [KIN])
+
+
+def test_search_configs_share_the_compiled_functions(planner):
+    near = terrain_lib.from_json(one_step_terrain())
+    planner.compile(near)
+    before = planner.compile_seconds
+    r = planner.search(near, SearchConfig(method="kin", max_iterations=50, ucb_c=0.1))
+    assert r.success and planner.compile_seconds == before
+
+
+def test_learned_search_with_adjustment_on_the_shipped_checkpoints():
+    """``dyn`` pruning and learned target adjustment (jump classifier and predictor as
+    shipped) find and verify the one-step plan; the learned scoring pruned nothing it
+    needed."""
+    p = Planner(PlannerConfig(gait="jump", adjust=True, max_transitions=2), num_stones=8)
+    r = p.search(terrain_lib.from_json(one_step_terrain()),
+                 SearchConfig(method="dyn", alpha=0.2, beta=0.4, max_iterations=100))
+    assert r.success, r
+    np.testing.assert_array_equal(r.plan, [GOAL])
+    assert r.contact_error < 0.02
+    assert p.classifier is not None and p.residual_fn is not None
+
+
+def test_configs_check_their_values():
+    with pytest.raises(ValueError, match="unknown method"):
+        SearchConfig(method="magic")
+    with pytest.raises(ValueError, match="gait"):
+        PlannerConfig(gait="gallop")
+    with pytest.raises(ValueError, match="max_candidates"):
+        PlannerConfig(max_candidates=0)

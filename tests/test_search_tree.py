@@ -1,0 +1,128 @@
+"""The MCTS steps and loop (``mjxplan.search.tree``) on hand-made trees and terrains, with a
+rule in place of the MJX verification (fast and exact: the golden search is checked against
+``tests/data/golden_search.json``)."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjxplan import terrain as terrain_lib
+from mjxplan import verify as verify_lib
+from mjxplan.search import PlannerConfig, SearchConfig, tree
+from mjxplan.search.planner import Planner
+
+GOLDEN = Path(__file__).parent / "data" / "golden_search.json"
+
+
+def _nodes(values):
+    """A root with one child per (visits, value) pair, all expanded below nothing."""
+    nodes = [tree.Node(stones=(0, 0, 0, 0), parent=-1, visits=sum(v for v, _ in values))]
+    nodes[0].children = []
+    for k, (visits, value) in enumerate(values):
+        nodes[0].children.append(len(nodes))
+        nodes.append(tree.Node(stones=(k + 1,) * 4, parent=0, visits=visits, value=value))
+    return nodes
+
+
+def test_select_takes_a_fresh_child_first_then_the_best_ucb():
+    nodes = _nodes([(3, 1.5), (0, 0.0), (2, 0.2)])
+    assert tree.select(nodes, ucb_c=0.01) == 2                 # the unvisited one
+    nodes = _nodes([(3, 1.5), (5, 0.5), (2, 0.2)])
+    assert tree.select(nodes, ucb_c=0.01) == 1                 # W/N 0.5 beats 0.1 and 0.1
+    assert tree.select(nodes, ucb_c=10.0) == 3                 # exploration: fewest visits
+
+
+def test_select_marks_a_node_without_live_children_dead():
+    nodes = _nodes([(1, 0.0)])
+    nodes[1].dead = True
+    assert tree.select(nodes, 0.01) == 0 and nodes[0].dead
+
+
+def test_expand_and_backup():
+    nodes = [tree.Node(stones=(0, 1, 2, 3), parent=-1, state="s", pos="p", yaw=0.5)]
+    expansion = tree.Expansion(np.array([[4, 5, 6, 7], [8, 9, 10, 11]]), np.array([0.9, 0.4]))
+    tree.expand(nodes, 0, expansion)
+    assert nodes[0].children == [1, 2]
+    assert nodes[1].stones == (4, 5, 6, 7) and nodes[1].h == pytest.approx(0.9)
+    assert nodes[1].state == "s" and nodes[1].yaw == 0.5            # no prediction: inherited
+    tree.backup(nodes, 2, 0.25)
+    assert (nodes[2].visits, nodes[0].visits, nodes[1].visits) == (1, 1, 0)
+    assert nodes[0].value == pytest.approx(0.25)
+    tree.expand(nodes, 1, tree.Expansion(np.zeros((0, 4), int), np.zeros(0)))
+    assert nodes[1].dead and nodes[1].children == []
+
+
+def test_simulate_follows_the_best_successor_to_the_goal():
+    chain = {(0,) * 4: (1,) * 4, (1,) * 4: (2,) * 4, (2,) * 4: (3,) * 4}
+
+    def evaluate(node):
+        nxt = chain.get(node.stones)
+        if nxt is None:
+            return tree.Expansion(np.zeros((0, 4), int), np.zeros(0))
+        return tree.Expansion(np.array([nxt, (9,) * 4]), np.array([0.7, 0.1]))
+
+    nodes = [tree.Node(stones=(0,) * 4, parent=-1)]
+    plan, hstar, reached = tree.simulate(nodes, 0, (3,) * 4, n_sim=5, evaluate=evaluate)
+    assert reached and plan == [(0,) * 4, (1,) * 4, (2,) * 4, (3,) * 4]
+    assert hstar == pytest.approx(0.7)
+    plan, _, reached = tree.simulate(nodes, 0, (3,) * 4, n_sim=2, evaluate=evaluate)
+    assert not reached and len(plan) == 3
+
+
+# ------------------------------------------------------------------------------------------
+# The golden search: the real search loop and kinematics on a hand-made terrain.
+
+#: 5 rows x 7 columns of 8 cm stones on the paper's spacing (0.18 m in x, 0.14 m in y), four
+#: of them removed; start and goal as in the paper's layout.
+COLS, ROWS = 7, 5
+REMOVED = (3, 17, 19, 31)
+REJECTED = 3         # the rule verifier fails the first 3 candidates (their -h* backed up)
+
+
+def golden_terrain() -> dict:
+    stones = [[(c - 3) * 0.18, (r - 2) * 0.14, 0.0, 0.08] for r in range(ROWS) for c in range(COLS)]
+    return {"schema": terrain_lib.SCHEMA, "stones": stones,
+            "present": [i not in REMOVED for i in range(COLS * ROWS)],
+            "start": [23, 9, 21, 7], "goal": [27, 13, 25, 11]}
+
+
+def golden_search() -> dict:
+    """Runs the search (kin, no networks) with the rule verifier; returns its statistics."""
+    planner = Planner(PlannerConfig(adjust=False, max_transitions=6, max_candidates=1),
+                      num_stones=COLS * ROWS)
+    t = terrain_lib.from_json(golden_terrain())
+    steps = planner.steps(t, SearchConfig(method="kin", max_iterations=300))
+    verified = []
+    try:
+        request = next(steps)
+        while True:
+            stones = [[int(np.argmin(np.linalg.norm(np.asarray(t.centers)[:, :2] - f[:2],
+                                                    axis=-1))) for f in step]
+                      for step in request.footholds[0][:request.num_transitions]]
+            ok = len(verified) >= REJECTED
+            verified.append(stones)
+            request = steps.send(verify_lib.Verification(
+                success=np.array([ok]), landed=None, on_goal=None,
+                contact_error=np.array([0.001]), transitions=None))
+    except StopIteration as stop:
+        r = stop.value
+    return {"success": r.success, "plan": np.asarray(r.plan).tolist(),
+            "iterations": r.iterations, "verification_rollouts": r.verification_rollouts,
+            "candidates_rejected": r.candidates_rejected, "tree_size": r.tree_size,
+            "verified": verified}
+
+
+def test_golden_search_matches_the_stored_plan_and_tree():
+    """Regenerate after an intended change with ``MJXPLAN_WRITE_GOLDEN=1`` (and say why in the
+    commit)."""
+    got = golden_search()
+    if os.environ.get("MJXPLAN_WRITE_GOLDEN"):
+        GOLDEN.write_text(json.dumps(got, indent=1) + "\n")
+    want = json.loads(GOLDEN.read_text())
+    assert got == want
+    assert got["success"] and got["candidates_rejected"] == REJECTED
+    assert got["plan"] == got["verified"][-1] and got["plan"][-1] == golden_terrain()["goal"]
+    assert len({json.dumps(v) for v in got["verified"]}) == len(got["verified"])  # none twice
