@@ -35,8 +35,6 @@ import numpy as np
 from mjxplan import geometry
 from mjxplan.robot import LEGS, RobotState
 
-# Moved to geometry; re-exported for networks.adjustment_fn until it switches to geometry.
-from mjxplan.geometry import from_frame, heading_yaw, to_frame  # noqa: F401
 
 SCHEMA = "mjxplan.dataset/1"
 #: Version of the feature layout; checkpoints record it and refuse other versions.

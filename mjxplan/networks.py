@@ -31,6 +31,7 @@ import numpy as np
 from flax import struct
 
 from mjxplan import dataset
+from mjxplan import geometry
 from mjxplan import robot as robot_lib
 
 CHECKPOINT_FORMAT = "mjxplan.checkpoint/1"
@@ -187,12 +188,12 @@ def adjustment_fn(model: TrainedModel, ground_height=None):
     """
 
     def fn(rs: robot_lib.RobotState, feet: jax.Array, targets: jax.Array) -> jax.Array:
-        yaw = dataset.heading_yaw(rs.quat)
+        yaw = geometry.heading_yaw(rs.quat)
         state = dataset.state_in_frame(rs, yaw)
         above = None if ground_height is None else targets[:, 2] - ground_height(targets[:, :2])
-        _, residual = predict_transition(model, state, dataset.to_frame(feet, rs.pos, yaw),
-                                         dataset.to_frame(targets, rs.pos, yaw), above)
-        world = dataset.from_frame(residual, jnp.zeros(3), yaw)               # axes only
+        _, residual = predict_transition(model, state, geometry.to_frame(feet, rs.pos, yaw),
+                                         geometry.to_frame(targets, rs.pos, yaw), above)
+        world = geometry.from_frame(residual, jnp.zeros(3), yaw)               # axes only
         return -world * jnp.asarray([1.0, 1.0, 0.0])
 
     return fn

@@ -48,7 +48,7 @@ class TrainConfig:
     noise_var: float = 1e-4
     seed: int = 0
     val_transitions: int | None = None        # None: ``default_val_transitions`` of the rows
-    threshold: float = 0.65
+    threshold: float = networks.FEASIBLE_THRESHOLD
 
 
 #: The paper's validation set: 13 000 of 143 000 transitions (1/11 of the data).
@@ -162,9 +162,9 @@ def _predictor_xy(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     ok = a["label"]
     x = a["features"][ok].copy()
     ach = a["achieved"][ok].reshape(-1, 4, 3).copy()
-    ach[..., 2] = x[:, 34:46].reshape(-1, 4, 3)[..., 2]
-    x[:, 34:46] = ach.reshape(-1, 12)
-    residual = a["achieved"][ok] - a["features"][ok][:, 34:46]
+    ach[..., 2] = x[:, dataset.TARGETS].reshape(-1, 4, 3)[..., 2]
+    x[:, dataset.TARGETS] = ach.reshape(-1, 12)
+    residual = a["achieved"][ok] - a["features"][ok][:, dataset.TARGETS]
     return x, np.concatenate([a["next_state"][ok], residual], axis=1)
 
 
@@ -268,9 +268,9 @@ def classifier_metrics(model: networks.TrainedModel, x: np.ndarray, y: np.ndarra
             "positive_fraction": float(y.mean()), "n": int(len(y))}
 
 
-GROUPS = {"orientation (quat)": slice(0, 4), "joints (rad)": slice(4, 16),
-          "linear velocity (m/s)": slice(16, 19), "angular velocity (rad/s)": slice(19, 22),
-          "residual (cm)": slice(22, 34)}
+GROUPS = {"orientation (quat)": dataset.QUAT, "joints (rad)": dataset.JOINTS,
+          "linear velocity (m/s)": dataset.LINVEL, "angular velocity (rad/s)": dataset.ANGVEL,
+          "residual (cm)": dataset.RESIDUAL}
 
 
 def predictor_metrics(model: networks.TrainedModel, x: np.ndarray,
@@ -279,8 +279,8 @@ def predictor_metrics(model: networks.TrainedModel, x: np.ndarray,
     err = np.abs(out - y)
     res = {f"mae {g}": float(err[:, s].mean() * (100 if "cm" in g else 1))
            for g, s in GROUPS.items()}
-    r_true = y[:, 22:34].reshape(-1, 4, 3)[..., :2]
-    r_pred = out[:, 22:34].reshape(-1, 4, 3)[..., :2]
+    r_true = y[:, dataset.RESIDUAL].reshape(-1, 4, 3)[..., :2]
+    r_pred = out[:, dataset.RESIDUAL].reshape(-1, 4, 3)[..., :2]
     res["residual horizontal norm cm (data)"] = float(np.linalg.norm(r_true, axis=-1).mean() * 100)
     res["residual horizontal error cm (after prediction)"] = float(
         np.linalg.norm(r_true - r_pred, axis=-1).mean() * 100)

@@ -55,9 +55,10 @@ def test_heading_yaw_of_yaw_only_quaternion(yaw):
     q = geometry.yaw_quat(jnp.float32(yaw))
     np.testing.assert_allclose(geometry.heading_yaw(q), yaw, atol=1e-6)
     # The same rotation written with w < 0 has the same heading, and its canonical form is q.
+    assert float(q[0]) > 0
     np.testing.assert_allclose(geometry.heading_yaw(-q), yaw, atol=1e-6)
-    np.testing.assert_allclose(geometry.canonical_quat(-q), q if q[0] >= 0 else -q)
-    assert float(geometry.canonical_quat(-q)[0]) >= 0
+    np.testing.assert_array_equal(geometry.canonical_quat(-q), q)
+    np.testing.assert_array_equal(geometry.canonical_quat(q), q)
 
 
 def test_rotations_are_orthonormal_with_det_one():

@@ -19,10 +19,9 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / "mjxplan"
 MAX_LINES = 600
 
 #: Entry modules with a ``main`` (a CLI), besides ``collect``, ``train``, ``stand`` and every
-#: ``__main__``: the only modules that may import the edge modules (``cli``, ``viz``, ``video``).
-#: ``mjxplan.search`` holds the search CLI until it moves to ``mjxplan/search/__main__.py``;
-#: remove it from here once that package's ``__init__`` no longer carries the CLI.
-MAIN_ONLY_MODULES = frozenset({"mjxplan.search"})
+#: ``__main__``, that may import the edge modules (``cli``, ``viz``, ``video``): none today
+#: (the search CLI is ``mjxplan/search/__main__.py``).
+MAIN_ONLY_MODULES = frozenset()
 ENTRY_MODULES = frozenset({"mjxplan.collect", "mjxplan.train", "mjxplan.stand"}) | MAIN_ONLY_MODULES
 EDGE_MODULES = frozenset({"mjxplan.cli", "mjxplan.viz", "mjxplan.video"})
 

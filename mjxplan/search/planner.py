@@ -54,6 +54,7 @@ class Planner:
         self._verify = None                 # fn(terrain, footholds [K, T, 4, 3], n)
         self._verify_many: dict[int, Callable] = {}   # E -> the same over E terrains x K plans
         self._scorer: scoring.Scorer | None = None
+        self._start_ready = False
         self._start_qpos = jax.jit(lambda t: terrain_lib.start_qpos(self.robot, t)[0])
 
     # -- compilation ------------------------------------------------------------------------
@@ -85,6 +86,8 @@ class Planner:
         """Compiles the verification of ``max_candidates`` plans on one terrain, the start
         pose and, when one of ``configs`` needs it, the learned scoring; returns the seconds
         (0 when all done)."""
+        if self._verify is not None and self._prepared(configs):
+            return 0.0
         t0 = time.perf_counter()
         if self._verify is None:
             self._verify = self._compiled_verify(terrain, None)
@@ -96,6 +99,8 @@ class Planner:
         """Compiles the verification of ``num_envs`` terrains x ``max_candidates`` plans, one
         of ``search_many``'s batch sizes (the largest is how many searches run at once), and
         what ``configs`` need; returns the seconds (0 when done)."""
+        if num_envs in self._verify_many and self._prepared(configs):
+            return 0.0
         t0 = time.perf_counter()
         if num_envs not in self._verify_many:
             self._verify_many[num_envs] = self._compiled_verify(terrain, num_envs)
@@ -110,9 +115,16 @@ class Planner:
         sizes = {num_envs} | ({-(-num_envs // 16)} if num_envs >= 32 else set())
         return sum(self.compile_many(terrain, n, configs) for n in sorted(sizes, reverse=True))
 
+    def _prepared(self, configs: Sequence[SearchConfig]) -> bool:
+        """The start pose is compiled and so is the scorer where ``configs`` need it."""
+        return self._start_ready and (self._scorer is not None
+                                      or not any(c.scores for c in configs))
+
     def _prepare(self, terrain: terrain_lib.Terrain, configs: Sequence[SearchConfig]) -> None:
         """The start pose's compilation and, for configs with learned scoring, the scorer."""
-        self.start_state(terrain)
+        if not self._start_ready:
+            self.start_state(terrain)
+            self._start_ready = True
         if self._scorer is None and any(c.scores for c in configs):
             classifier = self.classifier or networks.load_default(self.config.gait, "classifier")
             predictor = self.predictor or networks.load_default(self.config.gait, "predictor")
