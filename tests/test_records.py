@@ -3,7 +3,8 @@ JSON, and the one-off conversion of earlier files."""
 
 import csv
 import math
-import multiprocessing
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -53,18 +54,22 @@ def test_unique_keeps_the_first_of_a_search_run_twice(tmp_path):
     assert len(rows) == 1 and rows[0]["iterations"] == "1"
 
 
-def _append_many(path, start):
-    for seed in range(start, start + 50):
-        records.append(path, _record(seed=seed))
+_APPEND = """
+import sys
+from mjxplan import records
+path, start = sys.argv[1], int(sys.argv[2])
+for seed in range(start, start + 50):
+    records.append(path, records.SearchRecord(seed, "jump", 0.5, "dyn", True, 0, 0, True, 1, 1,
+                                              1, 0.1, 0.1))
+"""
 
 
 def test_concurrent_appends_lose_no_row(tmp_path):
+    """Two processes append 50 records each to one file at the same time."""
     path = tmp_path / "r.csv"
-    procs = [multiprocessing.Process(target=_append_many, args=(path, s)) for s in (0, 50)]
-    for p in procs:
-        p.start()
-    for p in procs:
-        p.join()
+    procs = [subprocess.Popen([sys.executable, "-c", _APPEND, str(path), str(s)])
+             for s in (0, 50)]
+    assert all(p.wait(timeout=120) == 0 for p in procs)
     rows = records.read(path)
     assert sorted(int(r["env_seed"]) for r in rows) == list(range(100))
 
