@@ -21,8 +21,9 @@ class Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def integer(name: str, positive: bool = False):
-    """An argparse ``type`` that accepts integers only (and > 0 when ``positive``)."""
+def integer(name: str, positive: bool = False, nonnegative: bool = False):
+    """An argparse ``type`` that accepts integers only (and > 0 when ``positive``, >= 0 when
+    ``nonnegative``)."""
     def parse(s: str) -> int:
         try:
             v = int(s)
@@ -30,6 +31,8 @@ def integer(name: str, positive: bool = False):
             raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
         if positive and v <= 0:
             raise argparse.ArgumentTypeError(f"{name} must be positive, got {v}")
+        if nonnegative and v < 0:
+            raise argparse.ArgumentTypeError(f"{name} must not be negative, got {v}")
         return v
     return parse
 
@@ -95,7 +98,8 @@ def attribute_docs(cls) -> dict[str, str]:
 def add_config_arguments(parser: argparse.ArgumentParser, cls, defaults: dict | None = None,
                          helps: dict | None = None) -> None:
     """One ``--flag`` per field of the frozen dataclass ``cls`` (nested dataclass fields
-    flattened), typed from the annotations, help from the docstring's ``Attributes:``.
+    flattened), typed from the annotations, help from the docstring's ``Attributes:``. An int
+    flag must be positive, or non-negative where the field's default is 0 (a seed).
 
     Args:
       defaults: field name -> the flag's default where it is not the field's (e.g. None for
@@ -120,7 +124,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls, defaults: dict | 
             continue
         args = typing.get_args(kind)
         base = next((a for a in args if a is not type(None)), kind) if args else kind
-        parse = {int: lambda: integer(flag, positive=True), float: lambda: real(flag),
+        parse = {int: lambda: integer(flag, positive=f.default != 0, nonnegative=True),
+                 float: lambda: real(flag),
                  str: lambda: str}[base]()
         parser.add_argument(flag, type=parse, default=default,
                             help=f"{text}{shown}".replace("%", "%%"))

@@ -39,7 +39,19 @@ from mjxplan import networks
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Training hyper-parameters (the CLI is generated from these fields)."""
+    """Training hyper-parameters (the CLI is generated from these fields).
+
+    Attributes:
+      epochs: passes over the training rows.
+      lr: Adam's learning rate.
+      decay: exponential learning-rate decay per epoch.
+      batch_size: rows per optimizer step (capped at the training rows).
+      noise_var: variance of the Gaussian noise added to the classifier's inputs.
+      seed: PRNG seed of initialisation, shuffling and noise.
+      val_transitions: validation rows, the last of the data (None: ``default_val_transitions``
+        of the rows).
+      threshold: the classifier metrics' operating point on the feasibility score.
+    """
 
     epochs: int = 60
     lr: float = 1e-3
@@ -47,7 +59,7 @@ class TrainConfig:
     batch_size: int = 512
     noise_var: float = 1e-4
     seed: int = 0
-    val_transitions: int | None = None        # None: ``default_val_transitions`` of the rows
+    val_transitions: int | None = None
     threshold: float = networks.FEASIBLE_THRESHOLD
 
 
@@ -369,16 +381,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory for checkpoints and metrics")
     p.add_argument("--networks", default="classifier,predictor",
                    help="which networks to train (default %(default)s)")
-    for f in dataclasses.fields(TrainConfig):
-        flag = f"--{f.name.replace('_', '-')}"
-        if f.name == "val_transitions":
-            p.add_argument(flag, type=cli.integer(flag, True), default=None,
-                           help=f"validation rows (default: {PAPER_VAL_TRANSITIONS:,}, or 1/11 "
-                                f"of the rows for datasets under "
-                                f"{round(PAPER_VAL_TRANSITIONS / VAL_FRACTION):,})")
-            continue
-        p.add_argument(flag, type=type(f.default), default=f.default,
-                       help="(default %(default)s)")
+    cli.add_config_arguments(p, TrainConfig, helps={
+        "val_transitions": f"Default: {PAPER_VAL_TRANSITIONS:,}, or 1/11 of the rows for datasets "
+                           f"under {round(PAPER_VAL_TRANSITIONS / VAL_FRACTION):,}."})
     p.add_argument("--plots", action="store_true", help="loss and ROC PNGs (viz extra)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -415,7 +420,7 @@ class _ProgressBars:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    config = TrainConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)})
+    config = cli.config_from_args(TrainConfig, args)
     kinds = tuple(k.strip() for k in args.networks.split(",") if k.strip())
     bad = [k for k in kinds if k not in networks.KINDS]
     if bad or not kinds:
