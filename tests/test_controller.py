@@ -4,6 +4,8 @@ The batched MJX rollout is compiled once for the module (jump gait, 4 plans x 3 
 and shared by the tests that need it.
 """
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -196,3 +198,18 @@ def test_mujoco_c_agrees_with_mjx(go2, jump_setup, mixed_batch):
     diff = np.abs(np.asarray(c_tr.achieved) - np.asarray(tr.achieved[0])).max()
     print(f"\nMuJoCo C vs MJX achieved contacts: max difference {diff * 100:.2f} cm")
     assert diff < 0.03
+
+
+IDEAL_RUN = Path(__file__).parent / "data" / "ideal_jump_trajectory.npz"
+
+
+def test_ideal_plant_reproduces_the_stored_trajectory(mixed_batch):
+    """The feasible plan's base and feet, cycle by cycle, within 1e-4 m of the run stored
+    (``tests/data/ideal_jump_trajectory.npz``) before the plant became separate from the
+    controller's model: the ideal plant is today's robot."""
+    plans, tr = mixed_batch
+    ref = np.load(IDEAL_RUN, allow_pickle=False)
+    np.testing.assert_allclose(np.asarray(plans[0]), ref["plan"], atol=1e-6)
+    for name, got in (("base_before", tr.state_before.pos[0]), ("base_after", tr.state_after.pos[0]),
+                      ("feet_before", tr.feet_before[0]), ("achieved", tr.achieved[0])):
+        np.testing.assert_allclose(np.asarray(got), ref[name], atol=1e-4, err_msg=name)
