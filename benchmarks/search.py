@@ -30,30 +30,21 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
     variant's records over ``seeds`` and this process's search time (compilation apart)."""
     gait, ratio, method, adjust, alpha, beta = text.split(":")
-    ratio, alpha, beta, adjust = float(ratio), float(alpha), float(beta), adjust == "adjust"
+    setting = records.Setting(gait, float(ratio), method, adjust == "adjust", float(alpha),
+                              float(beta))
     csv_path = out / "results.csv"
     done = records.done_keys(csv_path)
-    todo = [s for s in seeds
-            if records.key(s, gait, ratio, method, adjust, alpha, beta) not in done]
-    batching = cli.default_batching(len(todo), batch_envs, max_candidates)
+    todo = [s for s in seeds if setting.key(s) not in done]
+    batching = cli.default_batching(len(seeds), batch_envs, max_candidates)
     planner = search_lib.Planner(search_lib.PlannerConfig(
-        gait=gait, adjust=adjust, max_candidates=batching.max_candidates))
-    config = search_lib.SearchConfig(method=method, alpha=alpha, beta=beta)
-    terrains = [terrain_lib.from_seed(s, ratio) for s in todo]
-
-    def write(i: int, r: search_lib.SearchResult) -> None:
-        records.append(csv_path, records.SearchRecord.from_result(
-            r, todo[i], gait, ratio, method, adjust, alpha, beta))
-
+        gait=gait, adjust=setting.adjust, max_candidates=batching.max_candidates))
+    config = search_lib.SearchConfig(method=method, alpha=setting.alpha, beta=setting.beta)
+    terrains = [terrain_lib.from_seed(s, setting.size_ratio) for s in todo]
     t0 = time.perf_counter()
-    if batching.batch_envs == 1:
-        for i, t in enumerate(terrains):
-            write(i, planner.search(t, config))
-    elif terrains:
-        planner.compile_lock_step(terrains[0], batching.batch_envs, [config])
-        planner.search_many(terrains, config, on_result=write)
+    planner.search_all(terrains, config, batching.batch_envs,
+                       lambda i, r: records.append(csv_path, setting.record(r, todo[i])))
     seconds = time.perf_counter() - t0 - planner.compile_seconds
-    wanted = {records.key(s, gait, ratio, method, adjust, alpha, beta) for s in seeds}
+    wanted = {setting.key(s) for s in seeds}
     return [r for r in records.records(csv_path) if r.key() in wanted], seconds
 
 
@@ -88,9 +79,8 @@ def main(argv=None) -> None:
          "sum of per-seed wall s", "run s (compile apart)", "process s (incl. compile)",
          "contact err cm (mean, found plans)"], rows,
         notes=f"Seeds {args.seeds}; ideal plant; shipped checkpoints; batch-envs "
-              f"{args.batch_envs or 'default (1 on CPU, 128 on an accelerator)'}; "
-              "max-candidates "
-              f"{args.max_candidates or 'default (8 in lock step on an accelerator, else 1)'}"
+              f"{args.batch_envs or 'default (cli.default_batching)'}; max-candidates "
+              f"{args.max_candidates or 'default (cli.default_batching)'}"
               "; run s: the whole process's search time without compilation (seeds run in "
               "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))

@@ -74,10 +74,11 @@ class Cell:
         return (self.gait, f"{self.size_ratio:g}", self.method, f"{self.alpha:g}",
                 f"{self.beta:g}")
 
-    def record_key(self, seed: int) -> tuple[str, ...]:
-        """The resume key of this cell's search on ``seed`` (``records.key``)."""
-        return records.key(seed, self.gait, self.size_ratio, self.pruning, self.adjust,
-                           self.alpha, self.beta)
+    @property
+    def setting(self) -> records.Setting:
+        """The cell's search setting (its records' shared fields)."""
+        return records.Setting(self.gait, self.size_ratio, self.pruning, self.adjust,
+                               self.alpha, self.beta)
 
 
 def row_key(row: dict) -> tuple[str, ...]:
@@ -116,7 +117,7 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
     groups: dict[tuple[str, bool], list[tuple[Cell, int]]] = {}
     for cell in cells:
         for s in seeds:
-            if cell.record_key(s) not in done:
+            if cell.setting.key(s) not in done:
                 groups.setdefault((cell.gait, cell.adjust), []).append((cell, s))
     total = 0
     for (gait, adjust), jobs in groups.items():
@@ -135,9 +136,7 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
             f = found.setdefault(cell, [0, 0])
             f[0] += r.success
             f[1] += 1
-            records.append(csv_path, records.SearchRecord.from_result(
-                r, seed, cell.gait, cell.size_ratio, cell.pruning, cell.adjust, cell.alpha,
-                cell.beta))
+            records.append(csv_path, cell.setting.record(r, seed))
 
         terrains = [terrain_lib.from_seed(s, cell.size_ratio) for cell, s in jobs]
         recorded = []
@@ -159,13 +158,8 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
 
         _STOP_HOOK[:] = [record_run]
         try:
-            if batch == 1:
-                for job, t in zip(jobs, terrains):
-                    write(job, planner.search(t, configs[job[0]]))
-            else:
-                planner.compile_lock_step(terrains[0], batch, list(configs.values()))
-                planner.search_many(terrains, [configs[c] for c, _ in jobs],
-                                    on_result=lambda i, r: write(jobs[i], r))
+            planner.search_all(terrains, [configs[c] for c, _ in jobs], batch,
+                               lambda i, r: write(jobs[i], r))
         finally:                    # also on an exception
             record_run()
             _STOP_HOOK.clear()

@@ -117,10 +117,12 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls, defaults: dict | 
         flag = "--" + f.name.replace("_", "-")
         default = defaults.get(f.name, f.default)
         text = " ".join(t for t in (docs.get(f.name, ""), helps.get(f.name, "")) if t)
+        text = text[:-1] if text.endswith(".") and not helps.get(f.name) else text
         shown = "" if default is None and f.name in helps else f" (default: {default})"
         if kind is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
-                                help=f"{text} (default: {'on' if default else 'off'})")
+                                help=f"{text} (default: {'on' if default else 'off'})"
+                                .replace("%", "%%"))
             continue
         args = typing.get_args(kind)
         base = next((a for a in args if a is not type(None)), kind) if args else kind
@@ -168,7 +170,8 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
     """The backend-dependent batching defaults, decided here for every entry point.
 
     On a CPU, a rollout batch costs about its size times one plan and the first candidate
-    usually passes: one search at a time, one candidate per call. On an accelerator a call
+    usually passes: one search at a time, one candidate per call (seeds 0-7 at ratio 0.50:
+    median search 0.5 s with 1 candidate per call, 2.8 s with 8). On an accelerator a call
     costs about the same whatever its size (about 2 s on an H100), so searches run in lock
     step, ``ACCELERATOR_PLANS_PER_CALL`` plans per call: 8 candidates per search (``batch_envs``
     = 128), or as many searches as that allows for a given ``max_candidates``. One search alone
@@ -176,7 +179,8 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
     with 8: gathering 8 candidates takes about 9 iterations).
 
     Args:
-      num_searches: searches to run; the lock-step batch is no larger.
+      num_searches: searches asked for (a search alone verifies one candidate per call; the
+        lock-step batch is no larger than this; cap it by what is left to run).
       batch_envs, max_candidates: the user's choices (None: decide).
       backend: ``jax.default_backend()`` when None.
     """

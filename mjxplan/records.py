@@ -49,6 +49,38 @@ def method_label(method: str, adjust: bool) -> str:
 
 
 @dataclasses.dataclass(frozen=True)
+class Setting:
+    """A search setting, the part of a record that a run of many seeds shares.
+
+    Attributes:
+      gait: jump or trot.
+      size_ratio: stone side / 0.14 m.
+      method: kin or dyn (pruning).
+      adjust: learned target adjustment in verification.
+      alpha, beta: heuristic weights.
+    """
+
+    gait: str
+    size_ratio: float
+    method: str
+    adjust: bool
+    alpha: float = 0.0
+    beta: float = 0.0
+
+    def key(self, env_seed: int | None) -> tuple[str, ...]:
+        """The resume key of this setting on ``env_seed``."""
+        return key(env_seed, *dataclasses.astuple(self))
+
+    def record(self, result, env_seed: int | None) -> "SearchRecord":
+        """The record of a ``search.SearchResult`` of this setting on ``env_seed``."""
+        return SearchRecord.from_result(result, env_seed, *dataclasses.astuple(self))
+
+    def meta(self, env_seed: int | None) -> dict:
+        """The setting and seed as a plan file's fields."""
+        return {"env_seed": env_seed, **dataclasses.asdict(self)}
+
+
+@dataclasses.dataclass(frozen=True)
 class SearchRecord:
     """One search, as a CSV row.
 

@@ -220,11 +220,13 @@ def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.nd
     xv = jnp.asarray((x_val - x_mean) / x_std)
     yv = jnp.asarray((y_val - y_mean) / y_std)
 
-    def loss_fn(p, xb, yb):
-        out = mlp.apply({"params": p}, xb)
+    def loss_of(out, yb):
         if kind == "classifier":
             return optax.sigmoid_binary_cross_entropy(out, yb).mean()
         return jnp.mean((out - yb) ** 2)
+
+    def loss_fn(p, xb, yb):
+        return loss_of(mlp.apply({"params": p}, xb), yb)
 
     @jax.jit
     def epoch(params, opt_state, key):
@@ -243,10 +245,10 @@ def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.nd
 
         (params, opt_state), losses = jax.lax.scan(step, (params, opt_state),
                                                    (batches, noise_keys))
-        stats = {"train_loss": losses.mean(), "val_loss": loss_fn(params, xv, yv)}
+        out_val = mlp.apply({"params": params}, xv)
+        stats = {"train_loss": losses.mean(), "val_loss": loss_of(out_val, yv)}
         if kind == "classifier":
-            logits = mlp.apply({"params": params}, xv)
-            stats["val_accuracy"] = jnp.mean((logits > 0) == (yv > 0.5))
+            stats["val_accuracy"] = jnp.mean((out_val > 0) == (yv > 0.5))
         return params, opt_state, stats
 
     history: dict[str, list] = {}

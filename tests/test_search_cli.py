@@ -94,3 +94,23 @@ def test_cli_bad_arguments_one_line_error(tmp_path, args, expect):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and expect in lines[0], r.stderr
+
+
+def test_a_missing_viz_extra_skips_the_picture(tmp_path, monkeypatch):
+    """Without matplotlib the picture is skipped: the search's row and plan are written."""
+    import numpy as np
+
+    from mjxplan import records, terrain as terrain_lib, viz
+    from mjxplan.search import SearchResult
+    from mjxplan.search.__main__ import report
+
+    def no_matplotlib(*args, **kwargs):
+        raise ImportError("no matplotlib")
+
+    monkeypatch.setattr(viz, "terrain_png", no_matplotlib)
+    t = terrain_lib.from_json(one_step_terrain())
+    r = SearchResult(True, np.array([[7, 3, 5, 1]]), np.zeros((1, 4, 3)), 1, 1, 1, 0.1, 0.001, 0)
+    setting = records.Setting("jump", 0.5, "kin", False)
+    report(tmp_path, 4, t, r, setting, 0.0, draw=True)
+    assert (tmp_path / "env4_plan.json").exists() and not (tmp_path / "env4.png").exists()
+    assert records.records(tmp_path / "results.csv")[0].plan == [[7, 3, 5, 1]]

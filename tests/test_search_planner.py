@@ -68,6 +68,7 @@ def test_search_many_matches_one_by_one(planner):
     assert not many[1].success and many[1].verification_rollouts == 0
     with pytest.raises(ValueError, match="one config per terrain"):
         planner.search_many([near, far], [KIN])
+    assert planner.search_many([], KIN) == []
 
 
 def test_search_configs_share_the_compiled_functions(planner):
@@ -98,3 +99,5 @@ def test_configs_check_their_values():
         PlannerConfig(gait="gallop")
     with pytest.raises(ValueError, match="max_candidates"):
         PlannerConfig(max_candidates=0)
+    with pytest.raises(ValueError, match="iterations_per_round"):
+        SearchConfig(iterations_per_round=0)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mjxplan import cli
+from mjxplan import gait as gait_lib
 from mjxplan import networks
 from mjxplan import records
 from mjxplan import terrain as terrain_lib
@@ -58,7 +59,9 @@ def parser() -> cli.Parser:
     cli.add_config_arguments(p, SearchConfig)
     p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
                    help="environments searched in lock step, their candidates verified in one "
-                        "batched call (default: 1 on a CPU, 128 on an accelerator)")
+                        "batched call (default: 1 on a CPU; on an accelerator, "
+                        f"{cli.ACCELERATOR_PLANS_PER_CALL} plans per call: 128 environments of "
+                        "8 candidates)")
     p.add_argument("--out", default="search_out", help="directory for plans, pictures, CSV")
     p.add_argument("--no-picture", action="store_true", help="skip the top-down PNG")
     p.add_argument("--video", metavar="FILE.gif",
@@ -69,28 +72,28 @@ def parser() -> cli.Parser:
 
 def picture(out: Path, name: str, terrain: terrain_lib.Terrain, r: SearchResult,
             title: str) -> None:
-    """The top-down PNG of a search's plan (nothing without the viz extra)."""
-    try:
-        from mjxplan import viz
-    except ImportError:
-        return
+    """The top-down PNG of a search's plan (nothing without the viz extra: matplotlib)."""
+    from mjxplan import viz
     tr = r.verification.transitions if r.verification is not None else None
     start = np.asarray(terrain.centers)[np.asarray(terrain.start)][None]
     path = None if r.footholds is None else np.concatenate([start, r.footholds])
     got = None if tr is None else np.concatenate([start, np.asarray(tr.achieved)[:len(r.plan)]])
-    viz.terrain_png(out / f"{name}.png", terrain, path, got, r.success, title=title)
+    try:
+        viz.terrain_png(out / f"{name}.png", terrain, path, got, r.success, title=title)
+    except ImportError:
+        pass
 
 
 def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchResult,
-           record: records.SearchRecord, compile_s: float, draw: bool) -> None:
-    """Prints one search's outcome and writes its plan JSON, picture and CSV row."""
+           setting: records.Setting, compile_s: float, draw: bool) -> None:
+    """Prints one search's outcome and writes its CSV row, plan JSON and picture."""
     import json
     name = "terrain" if seed is None else f"env{seed}"
-    meta = {"env_seed": seed, "gait": record.gait, "size_ratio": record.size_ratio,
-            "method": record.method, "adjust": record.adjust, "alpha": record.alpha,
-            "beta": record.beta}
+    if seed is not None:
+        records.append(out / "results.csv", setting.record(r, seed))
     (out / f"{name}_plan.json").write_text(
-        json.dumps(records.plan_json(r, terrain_lib.to_json(terrain), meta)) + "\n")
+        json.dumps(records.plan_json(r, terrain_lib.to_json(terrain), setting.meta(seed)))
+        + "\n")
     err = "-" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.2f} cm"
     print(f"{name}: {'plan found and verified' if r.success else 'no plan found'}; "
           f"{r.iterations} iterations, {r.verification_rollouts} verification rollouts "
@@ -101,14 +104,14 @@ def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchR
         print("  plan (stones FL FR RL RR): " + " -> ".join(
             "(" + " ".join(str(int(x)) for x in row) + ")" for row in r.plan))
     if draw:
-        picture(out, name, terrain, r, f"{name} {record.gait} {record.method}")
-    if seed is not None:
-        records.append(out / "results.csv", record)
+        picture(out, name, terrain, r, f"{name} {setting.gait} {setting.method}")
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
+        search_config = cli.config_from_args(SearchConfig, args)
+        gait_lib.get(args.gait)
         if args.terrain:
             terrains = [(None, terrain_lib.load(args.terrain))]
         else:
@@ -118,49 +121,43 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--video needs a single environment (one --env-seed or --terrain)")
         if args.video and not args.video.lower().endswith(".gif"):
             raise ValueError(f"--video writes a GIF; give a .gif file name, got {args.video!r}")
-        search_config = cli.config_from_args(SearchConfig, args)
         out = Path(args.out)
         csv_path = out / "results.csv"
         done = records.done_keys(csv_path) if not args.terrain else set()
-        size_ratio = args.size_ratio
+        setting = records.Setting(args.gait, args.size_ratio, args.method, args.adjust,
+                                  args.alpha, args.beta)
         todo = []
         for seed, terrain in terrains:
-            if seed is not None and records.key(seed, args.gait, size_ratio, args.method,
-                                                args.adjust, args.alpha, args.beta) in done:
+            if seed is not None and setting.key(seed) in done:
                 print(f"env {seed}: already in {csv_path}, skipped")
                 continue
             todo.append((seed, terrain if terrain is not None
                          else terrain_lib.from_seed(seed, ratio)))
-        batching = cli.default_batching(len(todo), args.batch_envs, args.max_candidates)
+        batching = cli.default_batching(len(terrains), args.batch_envs, args.max_candidates)
         config = cli.config_from_args(PlannerConfig, args,
                                       max_candidates=batching.max_candidates)
         cli.enable_compilation_cache()
-        num_stones = terrains[0][1].num_stones if args.terrain else 35
+        num_stones = (terrains[0][1].num_stones if args.terrain
+                      else terrain_lib.TerrainConfig().num_stones)
         planner = Planner(config, num_stones=num_stones)
+        planner.load_networks([search_config])
     except (ValueError, networks.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     results: list[SearchResult] = []
 
-    def done_one(seed, terrain, r, compile_s):
+    reported = [0.0]                     # compile seconds already reported
+
+    def done_one(i, r):
         results.append(r)
-        record = records.SearchRecord.from_result(r, seed, args.gait, size_ratio, args.method,
-                                                  args.adjust, args.alpha, args.beta)
-        report(out, seed, terrain, r, record, compile_s, not args.no_picture)
+        seed, terrain = todo[i]
+        report(out, seed, terrain, r, setting, planner.compile_seconds - reported[0],
+               not args.no_picture)
+        reported[0] = planner.compile_seconds
 
     t_start = time.perf_counter()
-    if batching.batch_envs == 1 or len(todo) == 1:
-        for seed, terrain in todo:
-            before = planner.compile_seconds
-            r = planner.search(terrain, search_config)
-            done_one(seed, terrain, r, planner.compile_seconds - before)
-    elif todo:
-        before = planner.compile_seconds
-        planner.compile_lock_step(todo[0][1], batching.batch_envs, [search_config])
-        compile_s = planner.compile_seconds - before
-        planner.search_many([t for _, t in todo], search_config, on_result=lambda i, r: done_one(
-            todo[i][0], todo[i][1], r, compile_s if i == 0 else 0.0))
+    planner.search_all([t for _, t in todo], search_config, batching.batch_envs, done_one)
     total = time.perf_counter() - t_start - planner.compile_seconds
     if len(todo) > 1:
         print(f"{sum(r.success for r in results)} / {len(todo)} plans found; {total:.1f} s "

@@ -31,11 +31,8 @@ class PlannerConfig:
         goal) up to the longest plan of their verification call.
       max_candidates: plans per search in one batched verification call: a search verifies
         at once when this many candidates are pending. The entry points choose it per backend
-        (``cli.default_batching``): 1 on a CPU, where a rollout batch costs about its size
-        times one plan and the first candidate usually passes (seeds 0-7 at ratio 0.50:
-        median search 0.5 s with 1, 2.8 s with 8); 8 on an accelerator in lock step over
-        environments, where 8 plans cost little more than 1; 1 for one environment alone there
-        too (H200, seeds 0-9: median 2.00 s with 1, 3.01 s with 8).
+        (``cli.default_batching``: 1 on a CPU and for one search alone, 8 in lock step on an
+        accelerator).
     """
 
     gait: str = "jump"
@@ -86,6 +83,13 @@ class SearchConfig:
 
     def __post_init__(self):
         check_method(self.method)
+        for name in ("max_iterations", "iterations_per_round"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.max_rollouts is not None and self.max_rollouts < 1:
+            raise ValueError(f"max_rollouts must be positive, got {self.max_rollouts}")
+        if self.n_sim < 0:
+            raise ValueError(f"n_sim must not be negative, got {self.n_sim}")
 
     @property
     def scores(self) -> bool:

@@ -41,7 +41,8 @@ class Planner:
     """
 
     def __init__(self, config: PlannerConfig, classifier: networks.TrainedModel | None = None,
-                 predictor: networks.TrainedModel | None = None, num_stones: int = 35):
+                 predictor: networks.TrainedModel | None = None,
+                 num_stones: int = terrain_lib.TerrainConfig().num_stones):
         self.config = config
         self.robot = robot_lib.load(num_stones=num_stones)
         if config.adjust and predictor is None:
@@ -126,11 +127,18 @@ class Planner:
             self.start_state(terrain)
             self._start_ready = True
         if self._scorer is None and any(c.scores for c in configs):
-            classifier = self.classifier or networks.load_default(self.config.gait, "classifier")
-            predictor = self.predictor or networks.load_default(self.config.gait, "predictor")
-            self.classifier, self.predictor = classifier, predictor
-            self._scorer = scoring.Scorer(self.robot, classifier, predictor)
+            self.load_networks(configs)
+            self._scorer = scoring.Scorer(self.robot, self.classifier, self.predictor)
             self._scorer.compile()
+
+    def load_networks(self, configs: Sequence[SearchConfig]) -> None:
+        """Loads the shipped networks that ``configs`` need and were not given (both for
+        learned scoring); a missing or mismatched checkpoint is a ``networks.CheckpointError``.
+        Searches load them when first needed; an entry point calls this to fail early."""
+        if any(c.scores for c in configs):
+            self.classifier = (self.classifier
+                               or networks.load_default(self.config.gait, "classifier"))
+            self.predictor = self.predictor or networks.load_default(self.config.gait, "predictor")
 
     # -- one search's pieces ----------------------------------------------------------------
     def start_state(self, terrain: terrain_lib.Terrain) -> tuple[np.ndarray, np.ndarray, float]:
@@ -232,6 +240,8 @@ class Planner:
         if len(configs) != len(terrains):
             raise ValueError(f"search_many needs one config per terrain ({len(terrains)}), "
                              f"got {len(configs)}")
+        if not terrains:
+            return []
         distinct = list(dict.fromkeys(configs))
         if not self._verify_many:
             self.compile_many(terrains[0], len(terrains), distinct)
@@ -284,3 +294,25 @@ class Planner:
                 own[i] += dt
                 replies[i] = jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v)
         return results
+
+    def search_all(self, terrains: Sequence[terrain_lib.Terrain],
+                   configs: SearchConfig | Sequence[SearchConfig], batch_envs: int,
+                   on_result: Callable[[int, SearchResult], None] | None = None
+                   ) -> list[SearchResult]:
+        """Searches every terrain: one at a time (``batch_envs`` 1, or one terrain) or
+        ``batch_envs`` at a time in lock step (``compile_lock_step`` + ``search_many``), as the
+        entry points choose with ``cli.default_batching``. ``on_result(index, result)`` as each
+        search ends."""
+        if isinstance(configs, SearchConfig):
+            configs = [configs] * len(terrains)
+        if batch_envs == 1 or len(terrains) <= 1:
+            results = []
+            for i, (t, c) in enumerate(zip(terrains, configs)):
+                results.append(self.search(t, c))
+                if on_result is not None:
+                    on_result(i, results[-1])
+            return results
+        self.compile_lock_step(terrains[0], min(batch_envs, len(terrains)),
+                               list(dict.fromkeys(configs)))
+        return self.search_many(terrains, configs, on_result)
+

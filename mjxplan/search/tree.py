@@ -89,10 +89,20 @@ class Expansion:
 
     @functools.cached_property
     def rows(self) -> tuple[list, list, list | None]:
-        """(stones, h, next_yaw) as Python lists, converted once: per-element conversions
-        took much of a search's host time (profiled, trot, 1 500 iterations)."""
+        """(stones, h, next_yaw) as Python lists, converted once for a whole expansion:
+        per-element conversions took much of a search's host time (profiled, trot, 1 500
+        iterations)."""
         yaws = None if self.predicted is None else self.predicted["next_yaw"].tolist()
         return self.stones.tolist(), self.h.tolist(), yaws
+
+    def row(self, k: int) -> tuple[list, float, float | None]:
+        """Successor ``k``'s (stones, h, next_yaw) as Python values (from ``rows`` when it is
+        converted already, else that row alone: a simulation step takes only the first)."""
+        if "rows" in self.__dict__:
+            stones, h, yaws = self.rows
+            return stones[k], h[k], None if yaws is None else yaws[k]
+        yaw = None if self.predicted is None else self.predicted["next_yaw"][k].item()
+        return self.stones[k].tolist(), self.h[k].item(), yaw
 
 
 #: ``node -> Expansion``: kinematic successors, learned pruning and heuristics.
@@ -151,12 +161,12 @@ class SearchResult:
 def child(expansion: Expansion, k: int, parent: Node, parent_index: int) -> Node:
     """Successor ``k`` of ``expansion`` as a node under ``parent`` (``parent_index`` -1 for a
     simulation node outside the tree)."""
-    stones, h, yaws = expansion.rows
-    node = Node(stones=tuple(stones[k]), parent=parent_index, h=h[k])
+    stones, h, yaw = expansion.row(k)
+    node = Node(stones=tuple(stones), parent=parent_index, h=h)
     if expansion.predicted is not None:
         node.state = expansion.predicted["next_state"][k]
         node.pos = expansion.predicted["next_pos"][k]
-        node.yaw = yaws[k]
+        node.yaw = yaw
     else:
         node.state, node.pos, node.yaw = parent.state, parent.pos, parent.yaw
     return node
@@ -184,6 +194,7 @@ def expand(nodes: list[Node], i: int, expansion: Expansion) -> None:
     """Appends ``expansion``'s successors as node ``i``'s children (dead when it has none)."""
     node = nodes[i]
     node.children = []
+    expansion.rows                        # converted once for all the children
     for k in range(len(expansion.stones)):
         node.children.append(len(nodes))
         nodes.append(child(expansion, k, node, i))
