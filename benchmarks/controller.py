@@ -1,20 +1,21 @@
 """Controller benchmark: accuracy, reliability, envelope and throughput on flat ground.
 
     python -m benchmarks.controller                       # everything, CPU-sized
-    python -m benchmarks.controller --sections accuracy --plans 64
-    python -m benchmarks.controller --sections throughput --batch 4096   # on a GPU
+    python -m benchmarks.controller --sections accuracy --plans 64 --plants ideal,nominal
+    python -m benchmarks.controller --sections throughput --batch 8192 --plants randomized
 
 Sections (each appends its table to BENCHMARKS.md):
-- accuracy: per gait, ``--plans`` random 10-transition plans (forward 0.10-0.20 m, lateral up
-  to +-0.05 m, per-foot perturbation up to 3 cm, per-foot target height up to +-2 cm): transition
-  and plan success, contact error (mean, median, p95), slip, peak torque / limit; the same with
-  the MPC's mass and inertia off by -10 % and +10 %; and plans that keep the feet in place.
+- accuracy: per gait and plant (``--plants``: ideal, nominal, randomized: each plan its own
+  sample), ``--plans`` random 10-transition plans (forward 0.10-0.20 m, lateral up to +-0.05 m,
+  per-foot perturbation up to 3 cm, per-foot target height up to +-2 cm): transition and plan
+  success, contact error (mean, median, p95), slip, peak torque / limit; and plans that keep
+  the feet in place.
 - envelope: success and contact error for constant steps, forward 0-0.35 m x lateral 0-0.15 m,
   per gait; a PNG (``--envelope-png``) and a table.
 - pictures: a top-down picture of one random plan per gait (targets, achieved contacts, base
   path) under ``--pictures-dir``.
 - throughput: controller-in-the-loop steps/s over physics-only steps/s (a joint PD holding the
-  robot up), same model, batch and run; transitions/s; compile time apart.
+  robot up), same plants, batch and run; transitions/s; compile time apart.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 
 from benchmarks import common
 from mjxplan import controller as ctrl
+from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
 from mjxplan import rollout
 
@@ -39,8 +41,22 @@ GAITS_SELECTED = list(GAITS)
 
 
 def _batched_rollout(go2, cfg):
-    """jit(vmap(rollout)) over plans and controller parameters."""
-    return jax.jit(jax.vmap(lambda plan, params: rollout.rollout(go2, cfg, params, plan)))
+    """jit(vmap(rollout)) over plans, controller parameters, plants and noise keys."""
+    return jax.jit(jax.vmap(lambda plan, params, plant, key: rollout.rollout(
+        go2, cfg, params, plan, plant=plant, key=key)))
+
+
+PLANTS = ("ideal", "nominal", "randomized")
+
+
+def _plants(go2, name: str, n: int, seed: int):
+    """``n`` plants of kind ``name`` (randomized: each its own sample) and noise keys."""
+    k_plant, k_noise = jax.random.split(jax.random.key(1000 + seed))
+    if name == "randomized":
+        plants = jax.vmap(lambda k: plant_lib.sample(k, go2))(jax.random.split(k_plant, n))
+    else:
+        plants = _tile(plant_lib.ideal(go2) if name == "ideal" else plant_lib.nominal(go2), n)
+    return plants, jax.random.split(k_noise, n)
 
 
 def _tile(params, n):
@@ -84,41 +100,45 @@ def _config_note() -> str:
     return "Controller: " + "; ".join(parts) + "."
 
 
-def accuracy(go2, n_plans: int, n_transitions: int, seed: int) -> None:
+def accuracy(go2, n_plans: int, n_transitions: int, seed: int, plants: list[str]) -> None:
     rows = []
     for gait in GAITS_SELECTED:
         cfg = _config(gait)
         run = _batched_rollout(go2, cfg)
-        params = ctrl.default_params(go2)
-        feet = rollout.start_feet(go2, params)
+        params = _tile(ctrl.default_params(go2), n_plans)
+        feet = rollout.start_feet(go2, ctrl.default_params(go2))
         plans = rollout.random_plans(jax.random.key(seed), feet, n_plans, n_transitions)
         in_place = jnp.broadcast_to(feet, plans.shape)
-        cases = [("random", plans, params), ("random, MPC mass/inertia -10 %", plans,
-                  ctrl.default_params(go2, 0.9, 0.9)),
-                 ("random, MPC mass/inertia +10 %", plans, ctrl.default_params(go2, 1.1, 1.1)),
-                 ("feet in place", in_place, params)]
-        for name, p, prm in cases:
+        cases = [(kind, "random", plans) for kind in plants]
+        cases += [(kind, "feet in place", in_place) for kind in plants if kind != "randomized"]
+        for kind, name, p in cases:
+            plant, keys = _plants(go2, kind, n_plans, seed)
             t0 = time.perf_counter()
-            tr = jax.block_until_ready(run(p, _tile(prm, n_plans)))
+            tr = jax.block_until_ready(run(p, params, plant, keys))
             wall = time.perf_counter() - t0
             s = _summarize(tr)
-            rows.append([gait, name, n_plans, f"{100 * s['transition_success']:.1f}",
+            rows.append([gait, kind, name, n_plans, f"{100 * s['transition_success']:.1f}",
                          f"{100 * s['plan_success']:.1f}", f"{s['err_mean']:.2f}",
                          f"{s['err_median']:.2f}", f"{s['err_p95']:.2f}", f"{s['slip_mean']:.2f}",
                          "/".join(f"{x:.2f}" for x in s["torque"]), f"{wall:.0f}"])
             print(rows[-1], flush=True)
     print(common.append(
         f"Controller accuracy and reliability ({n_transitions}-transition plans, flat ground)",
-        ["gait", "plans", "n", "transition success %", "plan success %", "contact err mean cm",
+        ["gait", "plant", "plans", "n", "transition success %", "plan success %",
+         "contact err mean cm",
          "median cm", "p95 cm", "slip cm", "peak torque/limit hip/thigh/calf",
          "wall s (incl. compile)"], rows,
-        notes="Random plans: forward 0.10-0.20 m, lateral +-0.05 m per transition, per-foot "
+        notes="Plants: mjxplan/plant.py (ideal: the controller's model, exact state; nominal: "
+              "joint damping 2, friction loss 0.2 N m, speed envelope, 2 ms delay; randomized: "
+              "PlantRanges, each plan its own sample). "
+              "Random plans: forward 0.10-0.20 m, lateral +-0.05 m per transition, per-foot "
               "perturbation +-3 cm, target height +-2 cm. Contact error: horizontal distance "
               "target to foot 30 ms after scheduled touch-down, over successful transitions. "
               "Slip: foot motion from then until lift-off. " + _config_note()))
 
 
 def envelope(go2, png: str | None, n_rep: int, seed: int) -> None:
+    """The step envelope on the ideal plant."""
     forward = np.round(np.arange(0.0, 0.351, 0.05), 3)
     lateral = np.round(np.arange(0.0, 0.151, 0.05), 3)
     rows = []
@@ -139,7 +159,8 @@ def envelope(go2, png: str | None, n_rep: int, seed: int) -> None:
         base = np.concatenate([steps, np.zeros((len(steps), 1))], -1)[:, None, :] * k
         plans = feet + base[:, :, None, :] + noise
         tr = jax.block_until_ready(run(jnp.asarray(plans, jnp.float32),
-                                       _tile(params, len(steps))))
+                                       _tile(params, len(steps)),
+                                       *_plants(go2, "ideal", len(steps), seed)))
         succ = np.asarray(tr.success).reshape(len(cells), n_rep, n_tr)
         err = np.asarray(tr.contact_error).reshape(len(cells), n_rep, n_tr, 4) * 100
         rate = succ.mean(axis=(1, 2)).reshape(fx.shape)
@@ -160,25 +181,32 @@ def envelope(go2, png: str | None, n_rep: int, seed: int) -> None:
         print(f"wrote {png}")
 
 
-def throughput(go2, batch: int, gait: str, transitions: int) -> None:
+def throughput(go2, batch: int, gait: str, transitions: int, kind: str) -> None:
     cfg = _config(gait)
     params = ctrl.default_params(go2)
     feet = rollout.start_feet(go2, params)
     plans = rollout.random_plans(jax.random.key(0), feet, batch, transitions)
     run = _batched_rollout(go2, cfg)
     prm = _tile(params, batch)
-    compile_s, run_s, _ = common.timed(lambda p: run(p, prm).success, plans, repeats=2)
+    plants, keys = _plants(go2, kind, batch, 0)
+    compile_s, run_s, _ = common.timed(lambda p: run(p, prm, plants, keys).success, plans,
+                                       repeats=2)
     steps = (transitions + cfg.settle_cycles) * cfg.controller.period_steps
+
+    def hold(plant):                     # the same plants under a joint PD, physics alone
+        m = plant_lib.base_model(go2, plant)
+        m = m if plant.exact else plant_lib.scene_model(go2, plant, m)
+        d = rollout.init_data(go2, rollout.settle_qpos(go2), model=m)
+        return rollout.pd_hold(go2, d, steps, model=m)[0].qpos
+
     closed = batch * steps / run_s
-    d0 = rollout.init_data(go2, rollout.settle_qpos(go2))
-    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), d0)
-    hold = jax.jit(jax.vmap(lambda d: rollout.pd_hold(go2, d, steps)[0].qpos))
-    p_compile, p_run, _ = common.timed(hold, data, repeats=2)
+    p_compile, p_run, _ = common.timed(jax.jit(jax.vmap(hold)), plants, repeats=2)
     physics = batch * steps / p_run
-    row = [gait, batch, f"{closed:,.0f}", f"{physics:,.0f}", f"{closed / physics:.2f}",
+    row = [gait, kind, batch, f"{closed:,.0f}", f"{physics:,.0f}", f"{closed / physics:.2f}",
            f"{batch * transitions / run_s:,.0f}", f"{compile_s:.0f}", f"{p_compile:.0f}"]
     print(common.append("Controller throughput (closed loop vs physics only)",
-                        ["gait", "batch", "closed-loop steps/s", "physics-only steps/s", "ratio",
+                        ["gait", "plant", "batch", "closed-loop steps/s", "physics-only steps/s",
+                         "ratio",
                          "transitions/s", "compile s (closed)", "compile s (physics)"], [row],
                         notes=f"{transitions}-transition random plans + {cfg.settle_cycles} "
                               "settle cycle; MPC re-plans every "
@@ -263,7 +291,13 @@ def main(argv=None) -> None:
     p.add_argument("--gaits", default="jump,trot", help="gaits of the accuracy and "
                                                            "adjustment sections")
     p.add_argument("--mpc-iterations", type=int, help="override the MPC iteration count")
+    p.add_argument("--plants", default=",".join(PLANTS),
+                   help="plants of the accuracy and throughput sections (default %(default)s)")
     args = p.parse_args(argv)
+    plants = [k for k in args.plants.split(",") if k]
+    bad = [k for k in plants if k not in PLANTS]
+    if bad or not plants:
+        p.error(f"unknown plant {bad[0] if bad else '(none)'!r}; expected {', '.join(PLANTS)}")
     if args.replan_steps:
         OVERRIDES["replan_steps"] = args.replan_steps
     if args.mpc_iterations:
@@ -272,7 +306,7 @@ def main(argv=None) -> None:
     GAITS_SELECTED[:] = args.gaits.split(",")
     sections = args.sections.split(",")
     if "accuracy" in sections:
-        accuracy(go2, args.plans, args.transitions, args.seed)
+        accuracy(go2, args.plans, args.transitions, args.seed, plants)
     if "envelope" in sections:
         envelope(go2, args.envelope_png, args.envelope_reps, args.seed)
     if "pictures" in sections:
@@ -283,7 +317,8 @@ def main(argv=None) -> None:
     if "throughput" in sections:
         for gait in args.throughput_gaits.split(","):
             for b in args.batch:
-                throughput(go2, b, gait, args.throughput_transitions)
+                for kind in plants:
+                    throughput(go2, b, gait, args.throughput_transitions, kind)
 
 
 if __name__ == "__main__":

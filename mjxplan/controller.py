@@ -35,6 +35,7 @@ from flax import struct
 
 from mjxplan import gait as gait_lib
 from mjxplan import geometry
+from mjxplan import measurement
 from mjxplan import mpc
 from mjxplan import robot as robot_lib
 from mjxplan import wbc
@@ -148,7 +149,7 @@ def _stance_inertia(robot: robot_lib.Robot) -> np.ndarray:
     d = mujoco.MjData(robot.mj_model)
     d.qpos[:] = robot_lib.settle_qpos(robot)
     mujoco.mj_forward(robot.mj_model, d)
-    rs = robot_lib.state_from_mujoco(robot, d)
+    rs = measurement.state_from_mujoco(robot, d)
     feet = wbc.feet_kinematics(robot.kin, rs, robot.foot_radius)
     return np.asarray(wbc.stance_inertia(feet, rs))
 

@@ -15,6 +15,7 @@ and MuJoCo cannot drift apart.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import functools
 import io
@@ -407,7 +408,10 @@ class Robot:
 
     Attributes:
       mj_model: the MuJoCo C model.
-      mjx_model: the same model placed on the default JAX device.
+      mjx_model: the same model placed on the default JAX device: the controller's model,
+        and the ideal plant's.
+      plant_mjx_model: the same with joint friction-loss constraints allocated (a placeholder
+        loss, written per world by ``plant.scene_model``): the lossy plants' base model.
       ids: ids looked up by name.
       kin: analytic leg geometry (pytree).
       home_qpos: [nq] the home keyframe.
@@ -421,6 +425,7 @@ class Robot:
 
     mj_model: mujoco.MjModel
     mjx_model: mjx.Model
+    plant_mjx_model: mjx.Model
     ids: RobotIds
     kin: LegKinematics
     home_qpos: np.ndarray
@@ -462,11 +467,14 @@ def load(scene: str = "flat", num_stones: int = 0) -> Robot:
     feet = np.asarray(forward_kinematics(kin, jnp.asarray(q_home, jnp.float32)))
     radius = float(m.geom_size[ids.foot_geom[0], 0])
     com, inertia = _composite_inertia(m, ids, home)
+    lossy = copy.deepcopy(m)
+    lossy.dof_frictionloss[ids.joint_dof.ravel()] = 0.2
     with contextlib.redirect_stdout(io.StringIO()):
-        mx = mjx.put_model(m)
+        mx, mx_lossy = mjx.put_model(m), mjx.put_model(lossy)
     return Robot(
         mj_model=m,
         mjx_model=mx,
+        plant_mjx_model=mx_lossy,
         ids=ids,
         kin=kin,
         home_qpos=home,
@@ -521,57 +529,6 @@ def joint_pd_torques(q: jax.Array, dq: jax.Array, q_ref: jax.Array, kp: float, k
 #: Joint PD gains of the physics-only baseline that holds the robot up (N m / rad, N m s / rad).
 HOLD_KP = 80.0
 HOLD_KD = 2.0
-
-
-def controller_dofs(robot: Robot) -> np.ndarray:
-    """[18] dof indices in the order ``RobotState`` documents (base linear, angular, legs)."""
-    base = np.arange(robot.ids.qvel_base, robot.ids.qvel_base + 6)
-    return np.concatenate([base, robot.ids.joint_dof.ravel()])
-
-
-def state_from_mjx(robot: Robot, d: mjx.Data, foot_contact: jax.Array) -> RobotState:
-    """The controller's view of an MJX data (one robot); ``foot_contact`` [4] from the caller."""
-    ids = robot.ids
-    quat = d.qpos[ids.qpos_base + 3:ids.qpos_base + 7]
-    dofs = controller_dofs(robot)
-    return RobotState(
-        pos=d.qpos[ids.qpos_base:ids.qpos_base + 3],
-        quat=quat,
-        linvel=d.qvel[ids.qvel_base:ids.qvel_base + 3],
-        angvel=d.xmat[ids.base_body] @ d.qvel[ids.qvel_base + 3:ids.qvel_base + 6],
-        q=d.qpos[ids.joint_qpos],
-        dq=d.qvel[ids.joint_dof],
-        com=d.subtree_com[ids.base_body],
-        foot_contact=foot_contact,
-        mass_matrix=mjx.full_m(robot.mjx_model, d)[dofs][:, dofs],
-        bias=(d.qfrc_bias - d.qfrc_passive)[dofs],
-    )
-
-
-def state_from_mujoco(robot: Robot, d: mujoco.MjData) -> RobotState:
-    """The controller's view of a MuJoCo C data (after ``mj_forward`` or ``mj_step``)."""
-    m, ids = robot.mj_model, robot.ids
-    full = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, full)
-    dofs = controller_dofs(robot)
-    touching = np.zeros(4, bool)
-    for c in d.contact[:d.ncon]:
-        if c.dist < 0:
-            touching |= (ids.foot_geom == c.geom1) | (ids.foot_geom == c.geom2)
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    b = ids.qvel_base
-    return RobotState(
-        pos=f32(d.qpos[ids.qpos_base:ids.qpos_base + 3]),
-        quat=f32(d.qpos[ids.qpos_base + 3:ids.qpos_base + 7]),
-        linvel=f32(d.qvel[b:b + 3]),
-        angvel=f32(d.xmat[ids.base_body].reshape(3, 3) @ d.qvel[b + 3:b + 6]),
-        q=f32(d.qpos[ids.joint_qpos]),
-        dq=f32(d.qvel[ids.joint_dof]),
-        com=f32(d.subtree_com[ids.base_body]),
-        foot_contact=jnp.asarray(touching),
-        mass_matrix=f32(full[dofs][:, dofs]),
-        bias=f32((d.qfrc_bias - d.qfrc_passive)[dofs]),
-    )
 
 
 _SETTLED: dict[tuple[int, float], np.ndarray] = {}

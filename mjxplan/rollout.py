@@ -3,7 +3,8 @@
 ``rollout`` simulates a whole contact plan (world footholds ``[T, 4, 3]``) under the controller
 as one ``lax.scan`` (cycles, then MPC re-plans, then physics steps) and returns per-transition
 records (``Transitions``). It is written for one robot: ``jax.vmap`` it over plans and initial
-states. Also here: MJX state helpers and the physics-only baseline (a joint PD holding the
+states. ``mujoco_c.rollout_mujoco`` runs the same controller, plant and records in MuJoCo C. Also
+here: MJX state helpers and the physics-only baseline (a joint PD holding the
 robot up) that benchmarks compare the controller against.
 
 Definitions (DESIGN.md §5):
@@ -31,6 +32,8 @@ from flax import struct
 from mjxplan import controller as ctrl
 from mjxplan import gait as gait_lib
 from mjxplan import geometry
+from mjxplan import measurement
+from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
 from mjxplan.robot import Robot, RobotState, mjx
 
@@ -99,8 +102,10 @@ def pd_hold(robot: Robot, d: mjx.Data, n_steps: int, kp: float = HOLD_KP,
 
 
 def robot_state(robot: Robot, d: mjx.Data) -> RobotState:
-    """The controller's view of an MJX data (one robot)."""
-    return robot_lib.state_from_mjx(robot, d, _geom_touching(robot, d, robot.ids.foot_geom))
+    """The controller's view of an MJX data (one robot), measured exactly: its position and
+    velocity, its feet's contacts, the controller model's terms there."""
+    return measurement.exact_state(robot, d.qpos, d.qvel,
+                                   _geom_touching(robot, d, robot.ids.foot_geom))
 
 
 def _geom_touching(robot: Robot, d: mjx.Data, geoms: np.ndarray) -> jax.Array:
@@ -197,7 +202,11 @@ class Transitions:
 
 @struct.dataclass
 class _Carry:
-    d: mjx.Data
+    d: mjx.Data                  # the plant's true state
+    sensed: RobotState           # what the controller reads (measured, model terms)
+    terms: measurement.ModelTerms   # the model at the latest measurement (used next step)
+    torques: jax.Array           # [MAX_DELAY_STEPS + 1, 4, 3] commanded, newest first
+    key: jax.Array               # sensing noise
     cs: ctrl.ControllerState
     achieved: jax.Array          # [T + 1, 4, 3]
     lifted: jax.Array            # [T + 1, 4, 3]
@@ -223,12 +232,36 @@ def _finite(d: mjx.Data) -> jax.Array:
     return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
 
 
+def _measure(robot: Robot, plant: plant_lib.Plant, d: mjx.Data, key: jax.Array,
+             terms: measurement.ModelTerms | None
+             ) -> tuple[RobotState, measurement.ModelTerms]:
+    """The controller's view of the plant's ``d`` and the model terms at this measurement.
+
+    The view uses ``terms``, the previous measurement's (see ``measurement``); None: this
+    measurement's own (the first one). The ideal plant is the controller's model measured
+    exactly: the simulator's data already holds the model's terms at the previous state.
+    """
+    contact = _geom_touching(robot, d, robot.ids.foot_geom)
+    if plant.exact:
+        held = measurement.data_terms(robot, d)
+        return measurement.robot_state(robot, d.qpos, d.qvel, contact, held), held
+    qpos, qvel = plant_lib.sense(plant, key, d.qpos, d.qvel, robot)
+    new = measurement.model_terms(robot, qpos, qvel)
+    return measurement.robot_state(robot, qpos, qvel, contact, new if terms is None else terms), new
+
+
 def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
             plan: jax.Array, qpos: jax.Array | None = None, qvel: jax.Array | None = None,
             residual_fn: ResidualFn | None = None,
             model: mjx.Model | None = None,
-            num_transitions: int | jax.Array | None = None) -> Transitions:
+            num_transitions: int | jax.Array | None = None,
+            plant: plant_lib.Plant | None = None,
+            key: jax.Array | None = None) -> Transitions:
     """Simulates ``plan`` [T, 4, 3] (world contact points) from ``qpos``/``qvel`` in MJX.
+
+    The controller reads only the measured state (``plant.sense``) and its own model's terms
+    there (``measurement``); its torques reach the plant through the plant's motors
+    (``plant.actuate``). Success tests judge the plant's true state.
 
     Args:
       robot: the robot (its MJX model is the scene).
@@ -237,11 +270,14 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
       plan: [T, 4, 3] targets; transition ``i`` moves every foot to ``plan[i]``.
       qpos, qvel: initial state (default: standing at rest, ``settle_qpos``).
       residual_fn: target-adjustment hook, called before each cycle (default: none).
-      model: the MJX model to simulate in (default ``robot.mjx_model``, flat ground; a
-        stepping-stone world from ``terrain.world_model``).
+      model: the scene to simulate in, built on ``plant.base_model`` (default: flat ground; a
+        stepping-stone world from ``terrain.world_model``); the plant's fields are written
+        into it.
       num_transitions: execute only the first n <= T transitions (may be traced), then the
         settle phase; the cycles after it are skipped, not simulated, which saves their cost
         when n is the same for the whole batch (an argument ``vmap`` does not map). Default T.
+      plant: the simulated robot (default ``plant.ideal``: the controller's own model).
+      key: PRNG key of the sensing noise (default ``jax.random.key(0)``).
 
     Returns:
       ``Transitions`` with arrays ``[T, ...]``; every value is finite; ``active`` marks the
@@ -252,11 +288,16 @@ def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
     # transitions (measured on an H100: 2 % success vs 71 % on the CPU, same plans).
     with jax.default_matmul_precision("highest"):
         return _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
-                        num_transitions)
+                        num_transitions, plant, key)
 
 
 def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
-             num_transitions) -> Transitions:
+             num_transitions, plant, key) -> Transitions:
+    plant = plant_lib.ideal(robot) if plant is None else plant
+    model = plant_lib.base_model(robot, plant) if model is None else model
+    if not plant.exact:
+        model = plant_lib.scene_model(robot, plant, model)
+    key = jax.random.key(0) if key is None else key
     cc = config.controller
     n_tr = plan.shape[0]
     n_act = jnp.asarray(n_tr if num_transitions is None else num_transitions, jnp.int32)
@@ -264,7 +305,9 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
     bad_plan = ~jnp.all(jnp.isfinite(plan), axis=(-1, -2))              # [T]
     targets = _sanitize(plan)
     d0 = init_data(robot, settle_qpos(robot) if qpos is None else qpos, qvel, model)
-    cs0 = ctrl.init(cc, params, robot_state(robot, d0), targets, n_act)
+    key0, key = jax.random.split(key)
+    sensed0, terms0 = _measure(robot, plant, d0, key0, None)
+    cs0 = ctrl.init(cc, params, sensed0, targets, n_act)
     feet0 = cs0.footholds[0]
     body_geoms = robot.ids.body_collision_geoms
     limit = jnp.asarray(robot.torque_limit)
@@ -273,17 +316,22 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
     legs = jnp.arange(4)
 
     def physics_step(carry: _Carry, _):
-        rs = robot_state(robot, carry.d)
+        rs = carry.sensed
+        true = measurement.robot_state(robot, carry.d.qpos, carry.d.qvel, rs.foot_contact,
+                                       carry.terms)             # records and judging only
         phase = gait_lib.foot_phase(cc.gait, carry.cs.step * cc.physics_dt, n_act)
         cs, tau = ctrl.torques(cc, params, carry.cs, rs)
         tau = jnp.nan_to_num(tau)
-        d_next = step_with_torques(robot, carry.d, tau, model)
+        applied, torques = plant_lib.actuate(plant, tau, true.dq, carry.torques)
+        d_next = step_with_torques(robot, carry.d, applied, model)
         ok = _finite(d_next) & ~carry.failed
         d_next = jax.tree.map(lambda a, b: jnp.where(ok, a, b), d_next, carry.d)
+        sensed, terms = _measure(robot, plant, d_next, jax.random.fold_in(carry.key, carry.cs.step),
+                                 carry.terms)
         # Contact records: foothold n of foot j is "achieved" lag steps after touch-down, and
         # "lifted" at the last step it is stood on.
         step_idx = carry.cs.step
-        pts = ctrl.contact_points(params, rs)
+        pts = ctrl.contact_points(params, true)
         n = phase.foothold
         td_step = (n - 1) * cc.period_steps + td_steps
         record = phase.in_stance & (n >= 1) & (step_idx == td_step + lag_steps)
@@ -293,16 +341,17 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
             jnp.where(phase.in_stance[:, None], pts, carry.lifted[n, legs]))
         # Failure flags.
         stand_z = carry.cs.footholds[n, legs, 2].mean()
-        up_z = geometry.quat_to_mat(rs.quat)[2, 2]
-        fallen = (rs.pos[2] - stand_z < config.min_base_height) | (up_z < np.cos(config.max_tilt))
+        up_z = geometry.quat_to_mat(true.quat)[2, 2]
+        fallen = ((true.pos[2] - stand_z < config.min_base_height)
+                  | (up_z < np.cos(config.max_tilt)))
         flags = _StepFlags(collision=jnp.any(_geom_touching(robot, d_next, body_geoms)),
                            fallen=fallen, nonfinite=~ok,
-                           torque_ratio=jnp.abs(tau) / limit)
-        return carry.replace(d=d_next, cs=cs, achieved=achieved, lifted=lifted,
-                             failed=carry.failed | ~ok), flags
+                           torque_ratio=jnp.abs(applied) / limit)
+        return carry.replace(d=d_next, sensed=sensed, terms=terms, torques=torques, cs=cs,
+                             achieved=achieved, lifted=lifted, failed=carry.failed | ~ok), flags
 
     def replan_interval(carry: _Carry, _):
-        cs = ctrl.replan(cc, params, carry.cs, robot_state(robot, carry.d))
+        cs = ctrl.replan(cc, params, carry.cs, carry.sensed)
         cs = cs.replace(forces=jnp.nan_to_num(cs.forces))
         carry, flags = jax.lax.scan(physics_step, carry.replace(cs=cs), None,
                                     length=cc.replan_steps)
@@ -316,14 +365,15 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         fh = jnp.where(n >= c, carry.cs.footholds + shift, carry.cs.footholds)
         tg = jnp.where(n[:-1] >= c, carry.targets + shift, carry.targets)   # transitions >= c
         cs = cs0.replace(step=carry.cs.step, footholds=fh)
-        return carry.replace(d=d0, cs=cs, targets=tg, failed=jnp.zeros((), bool))
+        return carry.replace(d=d0, sensed=sensed0, terms=terms0, torques=jnp.zeros_like(
+            carry.torques), cs=cs, targets=tg, failed=jnp.zeros((), bool))
 
     def run_cycle(carry: _Carry, c):
         was_reset = jnp.zeros((), bool)
         if config.reset_on_failure:
             was_reset = carry.last_bad & (c < n_tr)
             carry = jax.lax.cond(was_reset, reset, lambda carry, c: carry, carry, c)
-        rs = robot_state(robot, carry.d)
+        rs = carry.sensed
         feet = ctrl.contact_points(params, rs)
         if residual_fn is not None:
             nxt = jnp.minimum(c + 1, n_tr)
@@ -341,7 +391,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         return carry, (rs, feet, summary, was_reset, qpos)
 
     def skip_cycle(carry: _Carry, c):
-        rs = robot_state(robot, carry.d)
+        rs = carry.sensed
         none = jnp.zeros((), bool)
         qpos = (jnp.broadcast_to(carry.d.qpos, (cc.replans_per_cycle,) + carry.d.qpos.shape)
                 if config.record_qpos else None)
@@ -355,13 +405,15 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         return jax.lax.cond(c < n_act + config.settle_cycles, run_cycle, skip_cycle, carry, c)
 
     t_total = n_tr + config.settle_cycles
-    carry0 = _Carry(d=d0, cs=cs0, achieved=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
+    carry0 = _Carry(d=d0, sensed=sensed0, terms=terms0,
+                    torques=jnp.zeros((plant_lib.MAX_DELAY_STEPS + 1, 4, 3), jnp.float32),
+                    key=key, cs=cs0, achieved=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     lifted=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     failed=jnp.zeros((), bool), targets=targets, last_bad=jnp.zeros((), bool))
     carry, (states, feet, flags, was_reset, qpos_trace) = jax.lax.scan(cycle, carry0,
                                                                         jnp.arange(t_total))
     targets = carry.targets
-    final_state = robot_state(robot, carry.d)
+    final_state = carry.sensed
     states_all = jax.tree.map(lambda s, f: jnp.concatenate([s, f[None]], axis=0),
                               states, final_state)
     achieved = carry.achieved[1:]
@@ -429,107 +481,6 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
                & ~bad_plan & active)
     success = success & ~(settle_fail & (jnp.arange(n_tr) == n_act - 1))
     return err_h, slip, collision, fallen, nonfinite, success
-
-
-def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
-                   plan: np.ndarray, qpos: np.ndarray | None = None,
-                   qvel: np.ndarray | None = None) -> Transitions:
-    """``rollout`` in MuJoCo C: the step-at-a-time controller drives ``mujoco.mj_step``.
-
-    The same controller code and the same records and success tests as the MJX rollout; the
-    physics is MuJoCo's C engine (float64). Slow (a Python loop); for checks and single runs.
-
-    Args:
-      plan: [T, 4, 3] targets (world contact points).
-
-    Returns:
-      ``Transitions`` with arrays ``[T, ...]``.
-    """
-    import mujoco
-
-    if config.reset_on_failure:
-        raise ValueError("rollout_mujoco does not support reset_on_failure")
-    cc = config.controller
-    m = robot.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:] = settle_qpos(robot) if qpos is None else qpos
-    if qvel is not None:
-        d.qvel[:] = qvel
-    mujoco.mj_forward(m, d)
-    plan = np.asarray(plan, np.float32)
-    n_tr = plan.shape[0]
-    bad_plan = ~np.all(np.isfinite(plan), axis=(-1, -2))
-    targets = np.asarray(_sanitize(jnp.asarray(plan)))
-    rs = robot_lib.state_from_mujoco(robot, d)
-    cs = ctrl.init(cc, params, rs, jnp.asarray(targets))
-    step = jax.jit(lambda cs, rs: ctrl.step(cc, params, cs, rs))
-    contact_points = jax.jit(lambda rs: ctrl.contact_points(params, rs))
-    feet0 = np.asarray(contact_points(rs))
-    achieved = np.broadcast_to(feet0, (n_tr + 1, 4, 3)).copy()
-    lifted = achieved.copy()
-    td_steps = np.round(cc.gait.touchdown * cc.period_steps).astype(int)
-    lag = int(round(cc.record_lag / cc.physics_dt))
-    n_cycles = n_tr + config.settle_cycles
-    flags = np.zeros((3, n_cycles), bool)                              # collision, fall, nan
-    peak = np.zeros((n_cycles, 4, 3))
-    states, feet_before = [], []
-    body = set(robot.ids.body_collision_geoms.tolist())
-    limit = robot.torque_limit
-    for c in range(n_cycles):
-        states.append(rs)
-        feet_before.append(np.asarray(contact_points(rs)))
-        for _ in range(cc.period_steps):
-            k = int(cs.step)
-            phase = gait_lib.foot_phase(cc.gait, k * cc.physics_dt, n_tr)
-            n = np.asarray(phase.foothold)
-            stance = np.asarray(phase.in_stance)
-            pts = np.asarray(contact_points(rs))
-            record = stance & (n >= 1) & (k == (n - 1) * cc.period_steps + td_steps + lag)
-            achieved[n[record], np.where(record)[0]] = pts[record]
-            lifted[n[stance], np.where(stance)[0]] = pts[stance]
-            up = geometry.quat_to_mat(rs.quat)[2, 2]
-            stand_z = np.asarray(cs.footholds)[n, np.arange(4), 2].mean()
-            flags[1, c] |= bool(rs.pos[2] - stand_z < config.min_base_height
-                                or up < np.cos(config.max_tilt))
-            cs, tau = step(cs, rs)
-            tau = np.nan_to_num(np.asarray(tau))
-            peak[c] = np.maximum(peak[c], np.abs(tau) / limit)
-            d.ctrl[:] = robot.ctrl_from_leg_torques(tau)
-            mujoco.mj_step(m, d)
-            if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-                flags[2, c:] = True
-                break
-            flags[0, c] |= any(con.dist < 0 and (con.geom1 in body or con.geom2 in body)
-                               for con in d.contact[:d.ncon])
-            rs = robot_lib.state_from_mujoco(robot, d)
-        if flags[2, c]:
-            break
-    while len(states) < n_cycles:                                        # after a NaN
-        states.append(states[-1])
-        feet_before.append(feet_before[-1])
-    states.append(rs)
-    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)       # noqa: E731
-    err_h, slip, collision, fallen, nonfinite, success = transition_outcome(
-        config, jnp.asarray(targets), jnp.asarray(achieved[1:]), jnp.asarray(lifted[1:]),
-        flags[0], flags[1], flags[2], jnp.asarray(bad_plan))
-    all_states = stack(states)
-    return Transitions(
-        state_before=jax.tree.map(lambda s: s[:n_tr], all_states),
-        state_after=jax.tree.map(lambda s: s[1:n_tr + 1], all_states),
-        feet_before=jnp.asarray(np.stack(feet_before)[:n_tr]),
-        targets=jnp.asarray(targets),
-        commanded=cs.footholds[1:],
-        achieved=jnp.asarray(achieved[1:]),
-        contact_error=err_h,
-        slip=slip,
-        collision=collision,
-        fallen=fallen,
-        nonfinite=nonfinite,
-        success=success,
-        peak_torque_ratio=jnp.asarray(peak[:n_tr]),
-        reset=jnp.zeros(n_tr, bool),
-        active=jnp.ones(n_tr, bool),
-    )
 
 
 def random_plans(key: jax.Array, start_feet: jax.Array, batch: int, num_transitions: int,

@@ -271,8 +271,9 @@ def load(path: str | Path) -> Terrain:
 # The MJX stone world.
 
 
-def world_model(robot: Robot, terrain: Terrain) -> mjx.Model:
-    """``robot.mjx_model`` with ``terrain``'s stones and ground written in (traceable).
+def world_model(robot: Robot, terrain: Terrain, model: mjx.Model | None = None) -> mjx.Model:
+    """``model`` (default ``robot.mjx_model``; a plant's ``plant.base_model``) with
+    ``terrain``'s stones and ground written in (traceable).
 
     Args:
       robot: loaded with ``num_stones`` equal to the terrain's stone count.
@@ -283,7 +284,7 @@ def world_model(robot: Robot, terrain: Terrain) -> mjx.Model:
         raise ValueError(f"the robot's scene has {len(ids)} stones, the terrain "
                          f"{terrain.num_stones}; load it with robot.load(num_stones="
                          f"{terrain.num_stones})")
-    m = robot.mjx_model
+    m = robot.mjx_model if model is None else model
     half_h = 0.5 * (terrain.centers[:, 2] - terrain.ground)                 # [S]
     pos = jnp.concatenate([terrain.centers[:, :2], (terrain.centers[:, 2] - half_h)[:, None]], -1)
     pos = jnp.where(terrain.present[:, None], pos,

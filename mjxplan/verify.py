@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from mjxplan import controller as ctrl
+from mjxplan import plant as plant_lib
 from mjxplan import rollout as rollout_lib
 from mjxplan import terrain as terrain_lib
 from mjxplan.robot import Robot
@@ -79,26 +80,33 @@ class Verification:
 def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams,
                terrain: Terrain, plan: jax.Array,
                residual_fn: rollout_lib.ResidualFn | None = None,
-               num_transitions: int | jax.Array | None = None) -> Verification:
+               num_transitions: int | jax.Array | None = None,
+               plant: plant_lib.Plant | None = None,
+               key: jax.Array | None = None) -> Verification:
     """Verifies one plan [T, 4, 3] (footholds, world contact points) on one terrain.
 
     ``num_transitions`` (default T, may be traced): only the plan's first n transitions are
     executed and judged, then the settle period; the skipped cycles cost nothing when n is
-    shared by a batch (see ``rollout.rollout``).
+    shared by a batch (see ``rollout.rollout``). ``plant``: the simulated robot (default
+    ``plant.ideal``); ``key``: its sensing noise.
     """
     with jax.default_matmul_precision("highest"):      # see rollout.rollout
-        return _verify_one(robot, config, params, terrain, plan, residual_fn, num_transitions)
+        return _verify_one(robot, config, params, terrain, plan, residual_fn, num_transitions,
+                           plant, key)
 
 
 def _verify_one(robot, config, params, terrain, plan, residual_fn,
-                num_transitions) -> Verification:
-    m = terrain_lib.world_model(robot, terrain)
+                num_transitions, plant, key) -> Verification:
+    m = terrain_lib.world_model(robot, terrain, plant_lib.base_model(robot, plant))
+    if plant is not None and not plant.exact:
+        m = plant_lib.scene_model(robot, plant, m)         # the start hold on the plant too
     qpos, q_hold = terrain_lib.start_qpos(robot, terrain)
     d = rollout_lib.init_data(robot, qpos, model=m)
     steps = int(round(config.hold_seconds / config.rollout.controller.physics_dt))
     d, _ = rollout_lib.pd_hold(robot, d, steps, q_ref=q_hold, model=m)
     tr = rollout_lib.rollout(robot, config.rollout, params, plan, qpos=d.qpos, qvel=d.qvel,
-                             residual_fn=residual_fn, model=m, num_transitions=num_transitions)
+                             residual_fn=residual_fn, model=m, num_transitions=num_transitions,
+                             plant=plant, key=key)
     last = jnp.sum(tr.active) - 1
     on_goal = (jnp.all(terrain_lib.on_stones(terrain, terrain.goal, tr.achieved[last],
                                              config.top_tolerance))
@@ -113,13 +121,14 @@ def _verify_one(robot, config, params, terrain, plan, residual_fn,
                         / jnp.maximum(tr.active.sum(), 1), transitions=tr)
 
 
-#: ``fn(params, terrain or terrains [B], plans [B, T, 4, 3], num_transitions [] int32)``.
-VerifyFn = Callable[[ctrl.ControllerParams, Terrain, jax.Array, jax.Array], Verification]
+#: ``fn(params, terrain or terrains [B], plans [B, T, 4, 3], num_transitions [] int32,
+#: plant=None (one, or [B]), keys=None ([B] PRNG keys))``.
+VerifyFn = Callable[..., Verification]
 
 
 def make_verify_fn(robot: Robot, config: VerifyConfig,
                    residual_fn: rollout_lib.ResidualFn | None = None,
-                   batched_terrain: bool = False) -> VerifyFn:
+                   batched_terrain: bool = False, batched_plant: bool = False) -> VerifyFn:
     """The jitted, vmapped ``verify_one`` over a batch of plans.
 
     Args:
@@ -128,22 +137,36 @@ def make_verify_fn(robot: Robot, config: VerifyConfig,
       residual_fn: learned target adjustment inside the rollout, or None.
       batched_terrain: the terrain argument carries a leading ``[B]`` axis (one terrain per
         plan) instead of one terrain shared by the batch.
+      batched_plant: the plant argument carries a leading ``[B]`` axis (one plant per plan).
 
     Returns:
-      ``fn(params, terrain(s), plans [B, T, 4, 3], num_transitions)``: ``num_transitions`` is
-      an int32 scalar shared by the batch (one compilation serves every n). Keep the function
-      to reuse its compilation; ``.lower(...).compile()`` compiles ahead of time.
+      ``fn(params, terrain(s), plans [B, T, 4, 3], num_transitions, plant=None, keys=None)``:
+      ``num_transitions`` is an int32 scalar shared by the batch (one compilation serves every
+      n); ``plant`` the simulated robot(s) (None: the ideal plant); ``keys`` [B] the sensing
+      noise's PRNG keys (None: fixed ones). Keep the function to reuse its compilation;
+      ``.lower(...).compile()`` compiles ahead of time.
     """
     one = functools.partial(verify_one, robot, config, residual_fn=residual_fn)
-    return jax.jit(jax.vmap(lambda prm, t, p, n: one(prm, t, p, num_transitions=n),
-                            in_axes=(None, 0 if batched_terrain else None, 0, None)))
+    batch = jax.vmap(lambda prm, t, p, n, plant, key: one(prm, t, p, num_transitions=n,
+                                                          plant=plant, key=key),
+                     in_axes=(None, 0 if batched_terrain else None, 0, None,
+                              0 if batched_plant else None, 0))
+
+    def fn(params, terrain, plans, num_transitions, plant=None, keys=None):
+        if keys is None:
+            keys = jax.random.split(jax.random.key(0), plans.shape[0])
+        return batch(params, terrain, plans, num_transitions, plant, keys)
+
+    return jax.jit(fn)
 
 
 def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfig,
            params: ctrl.ControllerParams | None = None,
            residual_fn: rollout_lib.ResidualFn | None = None,
-           num_transitions: int | None = None) -> Verification:
-    """Batched verification: ``plans`` [B, T, 4, 3] on one terrain or on terrains [B].
+           num_transitions: int | None = None, plant: plant_lib.Plant | None = None,
+           keys: jax.Array | None = None) -> Verification:
+    """Batched verification: ``plans`` [B, T, 4, 3] on one terrain or on terrains [B], on
+    one plant (default ideal) or plants [B] (``plant.sample`` vmapped over keys).
 
     One call, compiled anew each time (``make_verify_fn`` keeps a compiled function for
     repeated calls; with the CLI's persistent compilation cache a repeat costs the tracing).
@@ -156,7 +179,8 @@ def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfi
       ``Verification`` with leading axis B.
     """
     params = ctrl.default_params(robot) if params is None else params
-    fn = make_verify_fn(robot, config, residual_fn, batched_terrain=terrain.centers.ndim == 3)
+    fn = make_verify_fn(robot, config, residual_fn, batched_terrain=terrain.centers.ndim == 3,
+                        batched_plant=plant is not None and plant.damping.ndim == 3)
     plans = jnp.asarray(plans, jnp.float32)
     n = plans.shape[1] if num_transitions is None else num_transitions
-    return fn(params, terrain, plans, jnp.asarray(n, jnp.int32))
+    return fn(params, terrain, plans, jnp.asarray(n, jnp.int32), plant, keys)

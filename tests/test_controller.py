@@ -14,6 +14,7 @@ import pytest
 from mjxplan import controller as ctrl
 from mjxplan import gait as gait_lib
 from mjxplan import mpc
+from mjxplan import mujoco_c
 from mjxplan import robot as robot_lib
 from mjxplan import rollout
 
@@ -193,7 +194,7 @@ def test_mujoco_c_agrees_with_mjx(go2, jump_setup, mixed_batch):
     """The step-at-a-time controller drives MuJoCo C through the same 3-transition plan."""
     config, params, _, _ = jump_setup
     plans, tr = mixed_batch
-    c_tr = rollout.rollout_mujoco(go2, config, params, np.asarray(plans[0]))
+    c_tr = mujoco_c.rollout_mujoco(go2, config, params, np.asarray(plans[0]))
     np.testing.assert_array_equal(np.asarray(c_tr.success), np.asarray(tr.success[0]))
     diff = np.abs(np.asarray(c_tr.achieved) - np.asarray(tr.achieved[0])).max()
     print(f"\nMuJoCo C vs MJX achieved contacts: max difference {diff * 100:.2f} cm")
