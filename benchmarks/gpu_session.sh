@@ -18,6 +18,9 @@
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
 #           8 and with 1 candidate per verification call
 #   search_more  seeds 0-49 of the other variants of issue 7
+#   plants  the plant issue's figures: controller accuracy on 256 random plans per gait on the
+#           ideal, nominal and randomized plants; throughput, jump, batch 8192, randomized and
+#           ideal plants; straight reference plans on stones, 400 seeds, nominal and randomized
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
@@ -99,6 +102,13 @@ search)
   timeout 120 $B --seeds 0-9 --batch-envs 1 --max-candidates 1 --out /tmp/sb1k1 \
     --variants jump:0.5:dyn:adjust:0.2:0.4 > $R/search_0-9_single_k1.txt 2>&1
   cp -r /tmp/sb /tmp/sb1 /tmp/sb1k1 $R/ 2>/dev/null; pack ;;
+plants)
+  timeout ${ACC_S:-200} python3 -m benchmarks.controller --sections accuracy --plans 256 \
+    > $R/accuracy.txt 2>&1; pack
+  timeout ${THR_S:-150} python3 -m benchmarks.controller --sections throughput --batch 8192 \
+    --throughput-gaits jump --plants randomized,ideal > $R/throughput.txt 2>&1; pack
+  timeout ${REF_S:-150} python3 -m benchmarks.terrain --sections reference --plants nominal,randomized \
+    > $R/reference.txt 2>&1; pack ;;
 search_more)
   B="python3 -m benchmarks.search --out /tmp/sb"
   timeout ${MORE_S:-400} $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \

@@ -21,6 +21,7 @@ Sections (each appends its table to BENCHMARKS.md):
 from __future__ import annotations
 
 import argparse
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,7 @@ import numpy as np
 
 from benchmarks import common
 from mjxplan import controller as ctrl
+from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
 from mjxplan import rollout
 from mjxplan import terrain as terrain_lib
@@ -111,24 +113,38 @@ def verify_cost(gait: str, sizes: list[int]) -> None:
                               "settle period + 0.3 s hold; median of 3 calls."))
 
 
-def reference(n_seeds: int) -> None:
+PLANTS = ("ideal", "nominal", "randomized")
+
+
+def _plants(robot, kind: str, n: int):
+    """``n`` plants of ``kind`` (randomized: each its own sample, keys from seed 7)."""
+    if kind == "randomized":
+        return jax.vmap(lambda k: plant_lib.sample(k, robot))(
+            jax.random.split(jax.random.key(7), n))
+    one = plant_lib.ideal(robot) if kind == "ideal" else plant_lib.nominal(robot)
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), one)
+
+
+def reference(n_seeds: int, plants: list[str]) -> None:
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     rows = []
-    for gait in ("jump", "trot"):
+    for gait, kind in itertools.product(("jump", "trot"), plants):
         cfg = verify_lib.default_verify_config(gait)
         for ratio in RATIOS:
             terrains, plans, seeds = _plans_for(np.arange(n_seeds), ratio)
-            v = jax.tree.map(np.asarray, verify_lib.verify(stones, terrains, plans, cfg))
+            v = jax.tree.map(np.asarray, verify_lib.verify(
+                stones, terrains, plans, cfg, plant=_plants(stones, kind, len(seeds))))
             err = v.contact_error[v.success] * 100
-            rows.append([gait, f"{ratio:.2f}", f"{0.14 * ratio * 100:.1f}", len(seeds),
+            rows.append([gait, kind, f"{ratio:.2f}", f"{0.14 * ratio * 100:.1f}", len(seeds),
                          f"{100 * v.success.mean():.0f}", f"{100 * v.on_goal.mean():.0f}",
                          f"{100 * v.transitions.collision.any(-1).mean():.0f}",
                          f"{err.mean():.2f}" if err.size else "-"])
             print(rows[-1], flush=True)
     print(common.append("Straight-ahead reference plans verified on stones",
-                        ["gait", "ratio", "side cm", "seeds with a plan", "accepted %",
+                        ["gait", "plant", "ratio", "side cm", "seeds with a plan", "accepted %",
                          "on goal %", "with a collision %", "contact err cm (accepted)"], rows,
-                        notes=f"Seeds 0-{n_seeds - 1}; a straight plan exists when the six "
+                        notes=f"Seeds 0-{n_seeds - 1}; plants: mjxplan/plant.py (randomized: "
+                              "each plan its own sample); a straight plan exists when the six "
                               "intermediate stones of rows 1 and 3 are present; every foot "
                               "steps one column (0.18 m) per transition."))
 
@@ -179,6 +195,8 @@ def main(argv=None) -> None:
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--verify-sizes", type=int, nargs="+", default=[1, 64])
     p.add_argument("--seeds", type=int, default=400)
+    p.add_argument("--plants", default=",".join(PLANTS),
+                   help="plants of the reference section (default %(default)s)")
     p.add_argument("--plans", nargs="+", default=[
         "docs/search/cpu_seeds0-49_jump_0.5_dyn_adjust_0.2_0.4.csv",
         "docs/search/cpu_seeds0-49_trot_0.5_dyn_adjust_0.2_0.4.csv"],
@@ -192,7 +210,10 @@ def main(argv=None) -> None:
     if "verify" in sections:
         verify_cost("jump", args.verify_sizes)
     if "reference" in sections:
-        reference(args.seeds)
+        plants = [k for k in args.plants.split(",") if k]
+        if not plants or any(k not in PLANTS for k in plants):
+            p.error(f"--plants takes {', '.join(PLANTS)}; got {args.plants!r}")
+        reference(args.seeds, plants)
     if "adjustment" in sections:
         adjustment(args.plans, args.checkpoints)
 
