@@ -101,20 +101,26 @@ def exact_state(robot: Robot, qpos: jax.Array, qvel: jax.Array,
 # MuJoCo C.
 
 
+def data_terms_mujoco(robot: Robot, d: mujoco.MjData) -> ModelTerms:
+    """``data_terms`` of a MuJoCo C data of the controller's own model (after ``mj_forward``:
+    at its state; after ``mj_step``: at the state before the step)."""
+    m = robot.mj_model
+    full = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, full)
+    dofs = controller_dofs(robot)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return ModelTerms(base_rot=f32(d.xmat[robot.ids.base_body].reshape(3, 3)),
+                      com=f32(d.subtree_com[robot.ids.base_body]),
+                      mass_matrix=f32(full[dofs][:, dofs]),
+                      bias=f32((d.qfrc_bias - d.qfrc_passive)[dofs]))
+
+
 def model_terms_mujoco(robot: Robot, qpos: np.ndarray, qvel: np.ndarray,
                        scratch: mujoco.MjData) -> ModelTerms:
     """``model_terms`` in MuJoCo C, in ``scratch`` (an ``MjData`` of ``robot.mj_model``)."""
-    m = robot.mj_model
     scratch.qpos[:], scratch.qvel[:] = qpos, qvel
-    mujoco.mj_forward(m, scratch)
-    full = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, scratch, full)
-    dofs = controller_dofs(robot)
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return ModelTerms(base_rot=f32(scratch.xmat[robot.ids.base_body].reshape(3, 3)),
-                      com=f32(scratch.subtree_com[robot.ids.base_body]),
-                      mass_matrix=f32(full[dofs][:, dofs]),
-                      bias=f32((scratch.qfrc_bias - scratch.qfrc_passive)[dofs]))
+    mujoco.mj_forward(robot.mj_model, scratch)
+    return data_terms_mujoco(robot, scratch)
 
 
 def foot_contact_mujoco(robot: Robot, d: mujoco.MjData) -> np.ndarray:

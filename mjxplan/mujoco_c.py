@@ -24,7 +24,7 @@ from mjxplan import geometry
 from mjxplan import measurement
 from mjxplan import plant as plant_lib
 from mjxplan.robot import Robot, settle_qpos
-from mjxplan.rollout import RolloutConfig, Transitions, transition_outcome
+from mjxplan.rollout import RolloutConfig, Transitions, sanitize, transition_outcome
 
 #: The model fields a plant writes (``plant.scene_model``).
 PLANT_FIELDS = ("dof_damping", "dof_frictionloss", "body_mass", "body_inertia", "body_ipos",
@@ -41,20 +41,6 @@ def plant_model(robot: Robot, plant: plant_lib.Plant) -> mujoco.MjModel:
     for name in PLANT_FIELDS:
         getattr(m, name)[:] = np.asarray(getattr(mx, name), np.float64)
     return m
-
-
-def data_terms(robot: Robot, d: mujoco.MjData) -> measurement.ModelTerms:
-    """The controller-model terms a C data of the controller's own model holds (after
-    ``mj_step``: at the state before the step; see ``measurement``)."""
-    m = robot.mj_model
-    full = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, full)
-    dofs = measurement.controller_dofs(robot)
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return measurement.ModelTerms(base_rot=f32(d.xmat[robot.ids.base_body].reshape(3, 3)),
-                                  com=f32(d.subtree_com[robot.ids.base_body]),
-                                  mass_matrix=f32(full[dofs][:, dofs]),
-                                  bias=f32((d.qfrc_bias - d.qfrc_passive)[dofs]))
 
 
 def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
@@ -90,7 +76,7 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
         """(the controller's view of ``d``, the model terms of this measurement)."""
         contact = jnp.asarray(measurement.foot_contact_mujoco(robot, d))
         if plant.exact:
-            held = data_terms(robot, d)
+            held = measurement.data_terms_mujoco(robot, d)
             return measurement.robot_state(robot, f32(d.qpos), f32(d.qvel), contact, held), held
         q, v = (np.asarray(x, np.float64) for x in sense(k, f32(d.qpos), f32(d.qvel)))
         new = measurement.model_terms_mujoco(robot, q, v, scratch)
@@ -100,8 +86,7 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
     plan = np.asarray(plan, np.float32)
     n_tr = plan.shape[0]
     bad_plan = ~np.all(np.isfinite(plan), axis=(-1, -2))
-    targets = np.asarray(np.clip(np.nan_to_num(plan, nan=0.0, posinf=1e3, neginf=-1e3),
-                                 -1e3, 1e3))
+    targets = np.asarray(sanitize(jnp.asarray(plan)))
     key0, key = jax.random.split(key)
     rs, terms = measure(key0, None)
     cs = ctrl.init(cc, params, rs, jnp.asarray(targets))

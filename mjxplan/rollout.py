@@ -223,7 +223,7 @@ class _StepFlags:
     torque_ratio: jax.Array      # [4, 3]
 
 
-def _sanitize(x: jax.Array) -> jax.Array:
+def sanitize(x: jax.Array) -> jax.Array:
     """Non-finite values to finite ones (NaN -> 0, +-inf -> +-1 km)."""
     return jnp.clip(jnp.nan_to_num(x, nan=0.0, posinf=1e3, neginf=-1e3), -1e3, 1e3)
 
@@ -303,7 +303,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
     n_act = jnp.asarray(n_tr if num_transitions is None else num_transitions, jnp.int32)
     plan = jnp.asarray(plan, jnp.float32)
     bad_plan = ~jnp.all(jnp.isfinite(plan), axis=(-1, -2))              # [T]
-    targets = _sanitize(plan)
+    targets = sanitize(plan)
     d0 = init_data(robot, settle_qpos(robot) if qpos is None else qpos, qvel, model)
     key0, key = jax.random.split(key)
     sensed0, terms0 = _measure(robot, plant, d0, key0, None)
@@ -421,7 +421,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
                              flags.fallen, flags.nonfinite, bad_plan,
                              persist=not config.reset_on_failure, num_active=n_act)
     err_h, slip, collision, fallen, nonfinite, success = out
-    clean = _sanitize
+    clean = sanitize
     return Transitions(
         state_before=jax.tree.map(lambda s: clean(s[:n_tr]), states_all),
         state_after=jax.tree.map(lambda s: clean(s[1:n_tr + 1]), states_all),
