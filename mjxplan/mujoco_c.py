@@ -6,6 +6,16 @@ For checks against MJX and single runs (a Python loop: slow). ``plant_model`` re
 from it, so the two cannot drift apart); actuation delay, motor envelope and sensing noise are
 the same functions as in MJX.
 
+Stepping stones: ``terrain_mj_model`` compiles a C model of one terrain from an ``MjSpec`` (the
+scene file, the collision settings of ``robot.mj_model``, the stones where
+``terrain.world_model`` puts them in MJX, the floor at the terrain's ground), then writes the
+plant in as on flat ground. Writing the stones' ``geom_pos`` / ``geom_size`` into a copy of the
+compiled model instead does not work in C: world geoms live in a static bounding-volume tree
+and have ``geom_sameframe`` set at compile time, so the moved stones get no foot contacts and the
+floor stays where it was. ``rollout_mujoco(..., terrain=...)`` runs on that model;
+``verify_mujoco`` is ``verify.verify_one`` in C (the start hold, the rollout, the plan success
+test of ``plan_outcome``).
+
 Shape legend: ``T`` transitions, ``4`` legs, ``3`` xyz / joints of a leg.
 """
 
@@ -23,12 +33,29 @@ from mjxplan import gait as gait_lib
 from mjxplan import geometry
 from mjxplan import measurement
 from mjxplan import plant as plant_lib
-from mjxplan.robot import Robot, settle_qpos
+from mjxplan import robot as robot_lib
+from mjxplan import terrain as terrain_lib
+from mjxplan import verify as verify_lib
+from mjxplan.robot import Robot, mjx, settle_qpos
 from mjxplan.rollout import RolloutConfig, Transitions, sanitize, transition_outcome
+from mjxplan.terrain import Terrain
 
 #: The model fields a plant writes (``plant.scene_model``).
 PLANT_FIELDS = ("dof_damping", "dof_frictionloss", "body_mass", "body_inertia", "body_ipos",
                 "geom_friction")
+#: The per-geom contact settings ``terrain_mj_model`` takes from ``robot.mj_model``.
+CONTACT_FIELDS = ("contype", "conaffinity", "condim", "priority", "friction", "solref", "solimp",
+                  "solmix", "margin", "gap")
+
+
+def _write_plant(robot: Robot, plant: plant_lib.Plant, m: mujoco.MjModel,
+                 mx: mjx.Model) -> mujoco.MjModel:
+    """``m`` with ``PLANT_FIELDS`` taken from ``plant.scene_model`` of the MJX scene ``mx``
+    (which has ``m``'s geoms; built on ``plant.base_model``). In place; returns ``m``."""
+    mx = plant_lib.scene_model(robot, plant, mx)
+    for name in PLANT_FIELDS:
+        getattr(m, name)[:] = np.asarray(getattr(mx, name), np.float64)
+    return m
 
 
 def plant_model(robot: Robot, plant: plant_lib.Plant) -> mujoco.MjModel:
@@ -36,22 +63,88 @@ def plant_model(robot: Robot, plant: plant_lib.Plant) -> mujoco.MjModel:
     plant)."""
     if plant.exact:
         return robot.mj_model
-    mx = plant_lib.scene_model(robot, plant, robot.plant_mjx_model)
-    m = copy.deepcopy(robot.mj_model)
-    for name in PLANT_FIELDS:
-        getattr(m, name)[:] = np.asarray(getattr(mx, name), np.float64)
-    return m
+    return _write_plant(robot, plant, copy.deepcopy(robot.mj_model), robot.plant_mjx_model)
+
+
+def terrain_mj_model(robot: Robot, terrain: Terrain,
+                     plant: plant_lib.Plant | None = None) -> mujoco.MjModel:
+    """A MuJoCo C model of ``terrain`` with ``plant`` (default ``plant.ideal``), compiled anew.
+
+    The same scene as the MJX stone world ``terrain.world_model(robot, terrain,
+    plant.base_model(robot, plant))`` with ``plant.scene_model``: built from the scene file with
+    ``MjSpec``; every named geom gets ``robot.mj_model``'s contact settings (``CONTACT_FIELDS``:
+    the stone contype bit of feet and shanks included); the stones are added as world boxes with
+    the positions and sizes ``terrain.world_model`` gives them (absent ones parked far below the
+    ground, as there) and the contact settings of ``robot.mj_model``'s stones; the floor is
+    moved to the terrain's ground. Then the plant's fields are written in as for flat ground.
+    Geom ids are those of ``robot.mj_model`` (``robot.ids`` holds for it); a scene that
+    differs from it in geoms or contact filters raises ``ValueError``.
+
+    Args:
+      robot: loaded with the terrain's stone count (``robot.load(num_stones=S)``).
+      terrain: one terrain (no batch axis).
+    """
+    m0 = robot.mj_model
+    stones = robot.ids.stone_geoms
+    if len(stones) != terrain.num_stones or np.ndim(terrain.sides) != 1:
+        raise ValueError(f"terrain_mj_model needs one terrain of {len(stones)} stones (the "
+                         f"robot's scene); got stones of shape {np.shape(terrain.sides)}")
+    plant = plant_lib.ideal(robot) if plant is None else plant
+    world = terrain_lib.world_model(robot, terrain, plant_lib.base_model(robot, plant))
+    pos, size = np.asarray(world.geom_pos, np.float64), np.asarray(world.geom_size, np.float64)
+    G = mujoco.mjtObj.mjOBJ_GEOM
+    spec = mujoco.MjSpec.from_file(str(robot_lib.assets_dir() / "go2" / "scene_flat.xml"))
+
+    def settings(g, gid):
+        for f in CONTACT_FIELDS:
+            value = getattr(m0, f"geom_{f}")[gid]
+            setattr(g, f, value.tolist() if np.ndim(value) else value.item())
+
+    for g in spec.geoms:
+        gid = mujoco.mj_name2id(m0, G, g.name) if g.name else -1
+        if gid >= 0:
+            settings(g, gid)
+        if gid == robot.ids.floor_geom >= 0:
+            g.pos = [g.pos[0], g.pos[1], pos[gid, 2]]
+    for gid in stones:
+        g = spec.worldbody.add_geom()
+        g.name = mujoco.mj_id2name(m0, G, int(gid))
+        g.type = mujoco.mjtGeom(int(m0.geom_type[gid]))
+        g.pos, g.size, g.rgba = pos[gid], size[gid], m0.geom_rgba[gid]
+        settings(g, gid)
+    for i in range(m0.nnumeric):
+        name = mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_NUMERIC, i)
+        if spec.numeric(name) is None:
+            adr, n = m0.numeric_adr[i], m0.numeric_size[i]
+            spec.add_numeric(name=name, data=m0.numeric_data[adr:adr + n].tolist())
+    m = spec.compile()
+    names = lambda mm: [mujoco.mj_id2name(mm, G, i) for i in range(mm.ngeom)]  # noqa: E731
+    same = (m.ngeom == m0.ngeom and names(m) == names(m0)
+            and all(np.array_equal(getattr(m, f"geom_{f}"), getattr(m0, f"geom_{f}"))
+                    for f in ("bodyid", "type", "contype", "conaffinity")))
+    if not same:
+        raise ValueError("terrain_mj_model: the scene built from the scene file differs from "
+                         "robot.mj_model in its geoms or contact filters")
+    return m if plant.exact else _write_plant(robot, plant, m, world)
 
 
 def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
                    plan: np.ndarray, qpos: np.ndarray | None = None,
                    qvel: np.ndarray | None = None, plant: plant_lib.Plant | None = None,
-                   key: jax.Array | None = None) -> Transitions:
-    """``rollout.rollout`` in MuJoCo C, on flat ground.
+                   key: jax.Array | None = None, terrain: Terrain | None = None,
+                   model: mujoco.MjModel | None = None) -> Transitions:
+    """``rollout.rollout`` in MuJoCo C, on flat ground or on a terrain.
 
     Args:
       plan: [T, 4, 3] targets (world contact points).
+      qpos, qvel: initial state (default: at rest, standing on flat ground (``settle_qpos``)
+        or on the terrain's start stones (``terrain.start_qpos``, no hold: ``verify_mujoco``
+        holds first, as ``verify``)).
       plant: the simulated robot (default ``plant.ideal``); key: its sensing noise.
+      terrain: simulate on this terrain (``terrain_mj_model``; the robot loaded with its
+        stone count) instead of flat ground.
+      model: the C scene with the plant already in (``plant_model`` or ``terrain_mj_model``
+        of the same ``plant`` and ``terrain``), to reuse one; default: built here.
 
     Returns:
       ``Transitions`` with arrays ``[T, ...]``.
@@ -61,10 +154,17 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
     plant = plant_lib.ideal(robot) if plant is None else plant
     key = jax.random.key(0) if key is None else key
     cc = config.controller
-    m = plant_model(robot, plant)
+    if model is not None:
+        m = model
+    else:
+        m = plant_model(robot, plant) if terrain is None else terrain_mj_model(robot, terrain,
+                                                                               plant)
     d = mujoco.MjData(m)
     scratch = mujoco.MjData(robot.mj_model)
-    d.qpos[:] = settle_qpos(robot) if qpos is None else qpos
+    if qpos is None:
+        qpos = settle_qpos(robot) if terrain is None else terrain_lib.start_qpos(robot,
+                                                                                 terrain)[0]
+    d.qpos[:] = qpos
     if qvel is not None:
         d.qvel[:] = qvel
     mujoco.mj_forward(m, d)
@@ -162,3 +262,64 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
         reset=jnp.zeros(n_tr, bool),
         active=jnp.ones(n_tr, bool),
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Plans on stepping stones: ``verify.verify_one`` in MuJoCo C.
+
+
+def hold_mujoco(robot: Robot, m: mujoco.MjModel, d: mujoco.MjData, q_ref: np.ndarray,
+                seconds: float) -> None:
+    """``rollout.pd_hold`` in C: ``seconds`` of the joint PD hold (``robot.HOLD_KP``,
+    ``HOLD_KD``) towards ``q_ref`` [4, 3], the torques straight to the actuators, as there.
+    Steps ``d`` in place."""
+    ids = robot.ids
+    for _ in range(int(round(seconds / m.opt.timestep))):
+        tau = robot_lib.joint_pd_torques(d.qpos[ids.joint_qpos], d.qvel[ids.joint_dof],
+                                         q_ref, robot_lib.HOLD_KP, robot_lib.HOLD_KD,
+                                         robot.torque_limit)
+        d.ctrl[:] = robot.ctrl_from_leg_torques(np.asarray(tau, np.float64))
+        mujoco.mj_step(m, d)
+
+
+def plan_outcome(config: verify_lib.VerifyConfig, terrain: Terrain,
+                 tr: Transitions) -> verify_lib.Verification:
+    """The plan success test of ``verify.verify_one`` on one rollout's records (all
+    transitions executed): every transition succeeds and lands on its target's stone, and the
+    feet rest on the goal stones after the settle period. The same expressions as there
+    (``tests/test_mujoco_c_terrain.py`` checks it reproduces ``verify_one`` on MJX records)."""
+    on_goal = (jnp.all(terrain_lib.on_stones(terrain, terrain.goal, tr.achieved[-1],
+                                             config.top_tolerance))
+               & jnp.all(tr.slip[-1] <= config.settle_slip))
+    target_stone = terrain_lib.stone_under(terrain, tr.targets)              # [T, 4]
+    landed = jax.vmap(lambda s, p: jnp.all(terrain_lib.on_stones(terrain, s, p,
+                                                                 config.top_tolerance)))(
+        target_stone, tr.achieved)
+    return verify_lib.Verification(success=jnp.all(tr.success & landed) & on_goal,
+                                   landed=landed, on_goal=on_goal,
+                                   contact_error=tr.contact_error.mean(), transitions=tr)
+
+
+def verify_mujoco(robot: Robot, config: verify_lib.VerifyConfig,
+                  params: ctrl.ControllerParams, terrain: Terrain, plan: np.ndarray,
+                  plant: plant_lib.Plant | None = None,
+                  key: jax.Array | None = None) -> verify_lib.Verification:
+    """``verify.verify_one`` in MuJoCo C: one plan [T, 4, 3] on one terrain, from the robot
+    standing on the start stones after ``config.hold_seconds`` of joint-PD hold on the plant,
+    judged by ``plan_outcome``.
+
+    Args:
+      robot: loaded with the terrain's stone count.
+      plant: the simulated robot (default ``plant.ideal``); key: its sensing noise (default
+        ``jax.random.key(0)``).
+    """
+    plant = plant_lib.ideal(robot) if plant is None else plant
+    m = terrain_mj_model(robot, terrain, plant)
+    qpos, q_hold = terrain_lib.start_qpos(robot, terrain)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(qpos, np.float64)
+    mujoco.mj_forward(m, d)
+    hold_mujoco(robot, m, d, np.asarray(q_hold, np.float64), config.hold_seconds)
+    tr = rollout_mujoco(robot, config.rollout, params, plan, qpos=d.qpos.copy(),
+                        qvel=d.qvel.copy(), plant=plant, key=key, terrain=terrain, model=m)
+    return plan_outcome(config, terrain, tr)
