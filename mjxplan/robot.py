@@ -54,12 +54,18 @@ def assets_dir() -> Path:
     raise FileNotFoundError(f"mjxplan assets not found next to {here}")
 
 
-#: Stone scenes: stones are world boxes of contype bit 2, which only the feet and shanks have in
-#: their conaffinity (the trunk meets the floor only: a trunk low enough to touch a stone has
-#: fallen anyway). MJX's broad phase then keeps, per geom-type group (feet-stones,
-#: shanks-stones), only the ``STONE_PAIRS`` closest pairs by bounding sphere.
+#: Stone scenes: stones are world boxes of contype bit 2, which the robot geoms named in
+#: ``STONE_GEOMS`` have in their conaffinity: the feet, head, hips, thighs and shanks. The trunk
+#: box meets the floor only: box-box is MJX's dearest primitive pair (measured: +45 % per stone
+#: world step, assets/go2/README.md), and a trunk low enough to touch a stone has fallen,
+#: or meets it with a hip first. MJX's broad phase then keeps, per geom-type group
+#: (spheres-stones: feet and head; capsules-stones: hips, thighs, shanks), only the
+#: ``STONE_PAIRS`` closest pairs by bounding sphere.
 STONE_CONTYPE = 2
 STONE_PAIRS = 8
+#: Names of the robot geoms that collide with stones.
+STONE_GEOMS: tuple[str, ...] = ("head",) + tuple(
+    f"{leg}_{part}" for leg in LEGS for part in ("foot", "shank", "thigh", "hip"))
 
 
 def load_mj_model(scene: str = "flat", num_stones: int = 0) -> mujoco.MjModel:
@@ -76,7 +82,7 @@ def load_mj_model(scene: str = "flat", num_stones: int = 0) -> mujoco.MjModel:
     if num_stones <= 0:
         return mujoco.MjModel.from_xml_path(path)
     spec = mujoco.MjSpec.from_file(path)
-    touching = {f"{leg}_{part}" for leg in LEGS for part in ("foot", "shank")}
+    touching = set(STONE_GEOMS)
     floor = None
     for g in spec.geoms:
         if g.name in touching:
@@ -133,7 +139,8 @@ class RobotIds:
       foot_site: [4] foot-centre site ids.
       leg_bodies: [4, 3] hip, thigh and calf body ids.
       collision_geoms: ids of every robot geom that can touch the world.
-      body_collision_geoms: those among them that are not feet (a touch by one is a collision).
+      body_collision_geoms: those among them that are not feet (trunk, head, hips, thighs,
+        shanks): a touch by one is a collision.
       floor_geom: id of the floor plane (-1 when the scene has none).
       stone_geoms: [S] ids of the stone boxes (empty on flat ground).
     """

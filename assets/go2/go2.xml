@@ -4,8 +4,17 @@
 
   Collision scheme: robot collision geoms have contype=0 conaffinity=1 and world geoms
   (floor, stones) have contype=1 conaffinity=0, so only robot-world pairs are ever generated
-  (no self-collision). Only the feet (spheres), shanks (capsules, covering the knees) and the
-  trunk (box) can collide. Visual geoms have contype=conaffinity=0.
+  (no self-collision). The feet (spheres) are the only geoms meant to touch the world; the
+  trunk (box), head (sphere), hips, thighs and shanks (capsules, the shanks covering the knees)
+  collide too, and any contact of theirs is a failed transition (mjxplan.rollout). Their
+  density is 0: the bodies' <inertial> elements alone give the dynamics. Visual geoms have
+  contype=conaffinity=0.
+
+  max_contact_points (MJX only; MuJoCo C ignores it): MJX keeps a fixed row of constraints for
+  every contact any pair could produce (33 on flat ground) and the solver pays for all of them
+  every step; it keeps only the 16 most penetrating. Contacts with no penetration carry no
+  force, so the physics is unchanged whenever at most 16 contacts penetrate at once (standing:
+  4). See README.md for the counts and the measured cost.
 -->
 <mujoco model="go2">
   <compiler angle="radian" autolimits="true"/>
@@ -44,9 +53,20 @@
         <default class="shank">
           <geom type="capsule" size="0.012" fromto="0 0 0 -0.002 0 -0.17"/>
         </default>
+        <!-- Hip motor housing and thigh: the visual capsules' shapes (pos of the hip per side). -->
+        <default class="hip">
+          <geom type="capsule" size="0.046 0.02" quat="0.7071068 0.7071068 0 0"/>
+        </default>
+        <default class="thigh">
+          <geom type="capsule" size="0.02" fromto="0 0 0 0 0 -0.213"/>
+        </default>
       </default>
     </default>
   </default>
+
+  <custom>
+    <numeric name="max_contact_points" data="16"/>
+  </custom>
 
   <worldbody>
     <body name="base" pos="0 0 0.29" childclass="go2">
@@ -55,6 +75,8 @@
       <geom name="trunk" class="collision" type="box" size="0.1881 0.04675 0.057"/>
       <geom class="visual" type="box" size="0.1881 0.04675 0.057" rgba="0.85 0.85 0.88 1"/>
       <geom class="visual" type="box" size="0.03 0.03 0.02" pos="0.2 0 0.02" rgba="0.1 0.1 0.1 1"/>
+      <!-- Head: a sphere around the visual box (a box would meet the stones box-box: see README). -->
+      <geom name="head" class="collision" type="sphere" size="0.03" pos="0.2 0 0.02"/>
       <site name="imu" pos="0 0 0"/>
 
       <body name="FL_hip" pos="0.1934 0.0465 0">
@@ -62,10 +84,12 @@
         <joint name="FL_hip_joint" class="abduction"/>
         <geom class="visual" type="capsule" size="0.046 0.02" quat="0.7071068 0.7071068 0 0"
               pos="0 0.055 0"/>
+        <geom name="FL_hip" class="hip" pos="0 0.055 0"/>
         <body name="FL_thigh" pos="0 0.0955 0">
           <inertial pos="-0.00374 -0.0223 -0.0327" mass="1.152" diaginertia="0.0059 0.0058 0.00088"/>
           <joint name="FL_thigh_joint" class="front_hip"/>
           <geom class="visual" type="capsule" size="0.02" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="FL_thigh" class="thigh"/>
           <body name="FL_calf" pos="0 0 -0.213">
             <inertial pos="0.0063 -0.0006 -0.1414" mass="0.2414" diaginertia="0.00149 0.00146 0.000053"/>
             <joint name="FL_calf_joint" class="knee"/>
@@ -82,10 +106,12 @@
         <joint name="FR_hip_joint" class="abduction"/>
         <geom class="visual" type="capsule" size="0.046 0.02" quat="0.7071068 0.7071068 0 0"
               pos="0 -0.055 0"/>
+        <geom name="FR_hip" class="hip" pos="0 -0.055 0"/>
         <body name="FR_thigh" pos="0 -0.0955 0">
           <inertial pos="-0.00374 0.0223 -0.0327" mass="1.152" diaginertia="0.0059 0.0058 0.00088"/>
           <joint name="FR_thigh_joint" class="front_hip"/>
           <geom class="visual" type="capsule" size="0.02" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="FR_thigh" class="thigh"/>
           <body name="FR_calf" pos="0 0 -0.213">
             <inertial pos="0.0063 0.0006 -0.1414" mass="0.2414" diaginertia="0.00149 0.00146 0.000053"/>
             <joint name="FR_calf_joint" class="knee"/>
@@ -102,10 +128,12 @@
         <joint name="RL_hip_joint" class="abduction"/>
         <geom class="visual" type="capsule" size="0.046 0.02" quat="0.7071068 0.7071068 0 0"
               pos="0 0.055 0"/>
+        <geom name="RL_hip" class="hip" pos="0 0.055 0"/>
         <body name="RL_thigh" pos="0 0.0955 0">
           <inertial pos="-0.00374 -0.0223 -0.0327" mass="1.152" diaginertia="0.0059 0.0058 0.00088"/>
           <joint name="RL_thigh_joint" class="back_hip"/>
           <geom class="visual" type="capsule" size="0.02" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="RL_thigh" class="thigh"/>
           <body name="RL_calf" pos="0 0 -0.213">
             <inertial pos="0.0063 -0.0006 -0.1414" mass="0.2414" diaginertia="0.00149 0.00146 0.000053"/>
             <joint name="RL_calf_joint" class="knee"/>
@@ -122,10 +150,12 @@
         <joint name="RR_hip_joint" class="abduction"/>
         <geom class="visual" type="capsule" size="0.046 0.02" quat="0.7071068 0.7071068 0 0"
               pos="0 -0.055 0"/>
+        <geom name="RR_hip" class="hip" pos="0 -0.055 0"/>
         <body name="RR_thigh" pos="0 -0.0955 0">
           <inertial pos="-0.00374 0.0223 -0.0327" mass="1.152" diaginertia="0.0059 0.0058 0.00088"/>
           <joint name="RR_thigh_joint" class="back_hip"/>
           <geom class="visual" type="capsule" size="0.02" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="RR_thigh" class="thigh"/>
           <body name="RR_calf" pos="0 0 -0.213">
             <inertial pos="0.0063 0.0006 -0.1414" mass="0.2414" diaginertia="0.00149 0.00146 0.000053"/>
             <joint name="RR_calf_joint" class="knee"/>
