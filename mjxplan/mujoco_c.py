@@ -22,6 +22,7 @@ Shape legend: ``T`` transitions, ``4`` legs, ``3`` xyz / joints of a leg.
 from __future__ import annotations
 
 import copy
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -128,11 +129,47 @@ def terrain_mj_model(robot: Robot, terrain: Terrain,
     return m if plant.exact else _write_plant(robot, plant, m, world)
 
 
+class Driver:
+    """The JAX side of ``rollout_mujoco`` for one robot and rollout config, jitted: build one
+    and pass it to every ``rollout_mujoco`` / ``verify_mujoco`` call of that config to compile
+    once (controller parameters and plants are arguments, not compiled in).
+
+    ``control`` is one physics step of the controller and the plant's motors with what the
+    records and the fall test read of the true state; ``view`` the controller's view of a
+    measurement; ``sense`` the plant's noise; ``contact_points`` the feet's contact points.
+    """
+
+    def __init__(self, robot: Robot, config: RolloutConfig):
+        self.robot, self.config = robot, config
+        cc = config.controller
+        legs = np.arange(4)
+
+        def control(params, plant, cs, rs, qpos, qvel, terms, buffer, n_tr):
+            true = measurement.robot_state(robot, qpos, qvel, rs.foot_contact,
+                                           terms)             # records and judging only
+            phase = gait_lib.foot_phase(cc.gait, cs.step * cc.physics_dt, n_tr)
+            pts = ctrl.contact_points(params, true)
+            up = geometry.quat_to_mat(true.quat)[2, 2]
+            stand_z = cs.footholds[phase.foothold, legs, 2].mean()
+            fallen = ((true.pos[2] - stand_z < config.min_base_height)
+                      | (up < np.cos(config.max_tilt)))
+            k = cs.step
+            cs, tau = ctrl.step(cc, params, cs, rs)
+            applied, buffer = plant_lib.actuate(plant, jnp.nan_to_num(tau), true.dq, buffer)
+            return cs, buffer, (k, phase.foothold, phase.in_stance, pts, fallen, applied)
+
+        self.control = jax.jit(control)
+        self.view = jax.jit(functools.partial(measurement.robot_state, robot))
+        self.sense = jax.jit(lambda plant, k, q, v: plant_lib.sense(plant, k, q, v, robot))
+        self.contact_points = jax.jit(ctrl.contact_points)
+
+
 def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
                    plan: np.ndarray, qpos: np.ndarray | None = None,
                    qvel: np.ndarray | None = None, plant: plant_lib.Plant | None = None,
                    key: jax.Array | None = None, terrain: Terrain | None = None,
-                   model: mujoco.MjModel | None = None) -> Transitions:
+                   model: mujoco.MjModel | None = None,
+                   driver: Driver | None = None) -> Transitions:
     """``rollout.rollout`` in MuJoCo C, on flat ground or on a terrain.
 
     Args:
@@ -145,12 +182,17 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
         stone count) instead of flat ground.
       model: the C scene with the plant already in (``plant_model`` or ``terrain_mj_model``
         of the same ``plant`` and ``terrain``), to reuse one; default: built here.
+      driver: ``Driver(robot, config)`` to reuse its compilation; default: a new one.
 
     Returns:
       ``Transitions`` with arrays ``[T, ...]``.
     """
     if config.reset_on_failure:
         raise ValueError("rollout_mujoco does not support reset_on_failure")
+    if driver is None:
+        driver = Driver(robot, config)
+    elif driver.robot is not robot or driver.config != config:
+        raise ValueError("rollout_mujoco: the driver was built for another robot or config")
     plant = plant_lib.ideal(robot) if plant is None else plant
     key = jax.random.key(0) if key is None else key
     cc = config.controller
@@ -168,31 +210,28 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
     if qvel is not None:
         d.qvel[:] = qvel
     mujoco.mj_forward(m, d)
-    sense = jax.jit(lambda k, q, v: plant_lib.sense(plant, k, q, v, robot))
-    actuate = jax.jit(lambda tau, dq, buf: plant_lib.actuate(plant, tau, dq, buf))
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
 
     def measure(k, terms):
         """(the controller's view of ``d``, the model terms of this measurement)."""
-        contact = jnp.asarray(measurement.foot_contact_mujoco(robot, d))
+        contact = measurement.foot_contact_mujoco(robot, d)
         if plant.exact:
             held = measurement.data_terms_mujoco(robot, d)
-            return measurement.robot_state(robot, f32(d.qpos), f32(d.qvel), contact, held), held
-        q, v = (np.asarray(x, np.float64) for x in sense(k, f32(d.qpos), f32(d.qvel)))
+            return driver.view(f32(d.qpos), f32(d.qvel), contact, held), held
+        q, v = (np.asarray(x, np.float64) for x in driver.sense(plant, k, f32(d.qpos),
+                                                                f32(d.qvel)))
         new = measurement.model_terms_mujoco(robot, q, v, scratch)
-        return measurement.robot_state(robot, f32(q), f32(v), contact,
-                                       new if terms is None else terms), new
+        return driver.view(f32(q), f32(v), contact, new if terms is None else terms), new
 
     plan = np.asarray(plan, np.float32)
     n_tr = plan.shape[0]
+    n_act = jnp.asarray(n_tr, jnp.int32)
     bad_plan = ~np.all(np.isfinite(plan), axis=(-1, -2))
     targets = np.asarray(sanitize(jnp.asarray(plan)))
     key0, key = jax.random.split(key)
     rs, terms = measure(key0, None)
     cs = ctrl.init(cc, params, rs, jnp.asarray(targets))
-    step = jax.jit(lambda cs, rs: ctrl.step(cc, params, cs, rs))
-    contact_points = jax.jit(lambda rs: ctrl.contact_points(params, rs))
-    feet0 = np.asarray(contact_points(rs))
+    feet0 = np.asarray(driver.contact_points(params, rs))
     achieved = np.broadcast_to(feet0, (n_tr + 1, 4, 3)).copy()
     lifted = achieved.copy()
     td_steps = np.round(cc.gait.touchdown * cc.period_steps).astype(int)
@@ -206,25 +245,16 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
     buffer = jnp.zeros((plant_lib.MAX_DELAY_STEPS + 1, 4, 3), jnp.float32)
     for c in range(n_cycles):
         states.append(rs)
-        feet_before.append(np.asarray(contact_points(rs)))
+        feet_before.append(np.asarray(driver.contact_points(params, rs)))
         for _ in range(cc.period_steps):
-            k = int(cs.step)
-            true = measurement.robot_state(robot, f32(d.qpos), f32(d.qvel), rs.foot_contact,
-                                           terms)                 # records and judging only
-            phase = gait_lib.foot_phase(cc.gait, k * cc.physics_dt, n_tr)
-            n = np.asarray(phase.foothold)
-            stance = np.asarray(phase.in_stance)
-            pts = np.asarray(contact_points(true))
+            cs, buffer, out = driver.control(params, plant, cs, rs, f32(d.qpos), f32(d.qvel),
+                                             terms, buffer, n_act)
+            k, n, stance, pts, fallen, applied = jax.device_get(out)
+            k = int(k)
             record = stance & (n >= 1) & (k == (n - 1) * cc.period_steps + td_steps + lag)
             achieved[n[record], np.where(record)[0]] = pts[record]
             lifted[n[stance], np.where(stance)[0]] = pts[stance]
-            up = geometry.quat_to_mat(true.quat)[2, 2]
-            stand_z = np.asarray(cs.footholds)[n, np.arange(4), 2].mean()
-            flags[1, c] |= bool(true.pos[2] - stand_z < config.min_base_height
-                                or up < np.cos(config.max_tilt))
-            cs, tau = step(cs, rs)
-            applied, buffer = actuate(jnp.nan_to_num(tau), true.dq, buffer)
-            applied = np.asarray(applied)
+            flags[1, c] |= bool(fallen)
             peak[c] = np.maximum(peak[c], np.abs(applied) / limit)
             d.ctrl[:] = robot.ctrl_from_leg_torques(applied)
             mujoco.mj_step(m, d)
@@ -302,8 +332,8 @@ def plan_outcome(config: verify_lib.VerifyConfig, terrain: Terrain,
 
 def verify_mujoco(robot: Robot, config: verify_lib.VerifyConfig,
                   params: ctrl.ControllerParams, terrain: Terrain, plan: np.ndarray,
-                  plant: plant_lib.Plant | None = None,
-                  key: jax.Array | None = None) -> verify_lib.Verification:
+                  plant: plant_lib.Plant | None = None, key: jax.Array | None = None,
+                  driver: Driver | None = None) -> verify_lib.Verification:
     """``verify.verify_one`` in MuJoCo C: one plan [T, 4, 3] on one terrain, from the robot
     standing on the start stones after ``config.hold_seconds`` of joint-PD hold on the plant,
     judged by ``plan_outcome``.
@@ -312,6 +342,7 @@ def verify_mujoco(robot: Robot, config: verify_lib.VerifyConfig,
       robot: loaded with the terrain's stone count.
       plant: the simulated robot (default ``plant.ideal``); key: its sensing noise (default
         ``jax.random.key(0)``).
+      driver: ``Driver(robot, config.rollout)`` to reuse its compilation.
     """
     plant = plant_lib.ideal(robot) if plant is None else plant
     m = terrain_mj_model(robot, terrain, plant)
@@ -321,5 +352,6 @@ def verify_mujoco(robot: Robot, config: verify_lib.VerifyConfig,
     mujoco.mj_forward(m, d)
     hold_mujoco(robot, m, d, np.asarray(q_hold, np.float64), config.hold_seconds)
     tr = rollout_mujoco(robot, config.rollout, params, plan, qpos=d.qpos.copy(),
-                        qvel=d.qvel.copy(), plant=plant, key=key, terrain=terrain, model=m)
+                        qvel=d.qvel.copy(), plant=plant, key=key, terrain=terrain, model=m,
+                        driver=driver)
     return plan_outcome(config, terrain, tr)
