@@ -7,14 +7,26 @@ states. ``mujoco_c.rollout_mujoco`` runs the same controller, plant and records 
 here: MJX state helpers and the physics-only baseline (a joint PD holding the
 robot up) that benchmarks compare the controller against.
 
-Definitions (DESIGN.md §5):
-- collision: a contact between a non-foot robot geom (trunk, shank/knee) and the world;
-- fall: base below ``min_base_height`` above the footholds, or tilted past ``max_tilt``;
+Definitions (DESIGN.md §5; the failure rules follow the paper's simulator, §3b):
+- collision (``body_collision``, every physics step): a penetrating contact between a non-foot
+  robot geom (``robot.ids.body_collision_geoms``: trunk, head, hips, thighs, shanks/knees) and
+  the ground or a stone;
+- fall (``is_fallen``, every physics step): the base is lower than ``min_base_height`` above the
+  mean height of its current footholds, or its up axis tilts more than ``max_tilt`` (0.5 rad)
+  from vertical;
 - achieved contact: the foot's contact point ``record_lag`` after its scheduled touch-down;
 - contact error: horizontal distance between the plan's target and the achieved contact;
-- slip: horizontal distance the foot moved between that instant and its next lift-off;
-- transition success: no collision, no fall, no NaN during the cycle, and every achieved
-  contact within ``e_max`` (3-D) of its target.
+- slip: horizontal distance the foot moved on its foothold between that instant and its next
+  lift-off (for the last transition: the end of the settle period); it counts against the
+  transition that put the foot there;
+- transition success (``transition_outcome``, shared with ``mujoco_c.rollout_mujoco``): no
+  collision, no fall and no NaN during the cycle, every achieved contact within ``e_max``
+  (3-D) of its target, and no foot slipping more than ``max_slip`` (2 cm). A fall or a NaN
+  fails every later transition too (without ``reset_on_failure``); a collision, fall or NaN
+  in the settle cycles after the plan fails its last transition.
+- settle records: the true contact points at the end of each settle cycle
+  (``Transitions.settle_feet``) and whether that cycle was clean (``settle_ok``), one gait
+  period apart: ``verify`` holds the plan to its goal with them.
 
 Shape legend: ``T`` transitions, ``N`` physics steps, ``4`` legs, ``3`` xyz / joints of a leg.
 """
@@ -117,18 +129,28 @@ def _geom_touching(robot: Robot, d: mjx.Data, geoms: np.ndarray) -> jax.Array:
     return jnp.any(hit & active[None, :], axis=-1)
 
 
+def body_collision(robot: Robot, d: mjx.Data) -> jax.Array:
+    """[] bool the collision test of one instant: a non-foot robot geom
+    (``robot.ids.body_collision_geoms``) has a penetrating contact with the ground or a stone."""
+    return jnp.any(_geom_touching(robot, d, robot.ids.body_collision_geoms))
+
+
 @dataclasses.dataclass(frozen=True)
 class RolloutConfig:
     """Static rollout settings.
 
     Attributes:
       controller: the controller settings (gait, MPC, re-plan rate).
-      settle_cycles: extra gait periods of standing on the last footholds after the plan.
+      settle_cycles: extra gait periods of standing on the last footholds after the plan
+        (verification uses 3: ``verify.VerifyConfig.goal_checks``).
       e_max: largest distance (m) between target and achieved contact of a successful
         transition.
       min_base_height: the robot has fallen when the base is lower than this above the mean
         height of its current footholds (m).
-      max_tilt: ... or when its up axis tilts more than this from vertical (rad).
+      max_tilt: ... or when its up axis tilts more than this from vertical (rad; the paper's
+        0.5).
+      max_slip: largest horizontal foot motion on a foothold from the achieved contact to the
+        next lift-off of a successful transition (m; the paper's 2 cm).
       reset_on_failure: when a cycle ends with a collision, fall or NaN, the robot is put
         back standing at the initial state and the rest of the plan is shifted (per foot) so
         that its next stance is the initial feet; the plan goes on from there. Data
@@ -140,7 +162,8 @@ class RolloutConfig:
     settle_cycles: int = 1
     e_max: float = 0.08
     min_base_height: float = 0.12
-    max_tilt: float = 1.0
+    max_tilt: float = 0.5
+    max_slip: float = 0.02
     reset_on_failure: bool = False
     record_qpos: bool = False
 
@@ -180,6 +203,10 @@ class Transitions:
       active: [T] bool the transition was executed (``rollout``'s ``num_transitions``).
       qpos_trace: [T + settle, R, nq] qpos at the end of every re-plan interval (R per
         cycle) with ``RolloutConfig.record_qpos`` (for animations), else None.
+      settle_feet: [S, 4, 3] the feet's true contact points at the end of each of the
+        ``settle_cycles`` S after the last executed transition (one gait period apart).
+        None in records that do not carry them (``mujoco_c``).
+      settle_ok: [S] bool no collision, fall or NaN during that settle cycle (None there too).
     """
 
     state_before: RobotState
@@ -198,6 +225,8 @@ class Transitions:
     reset: jax.Array
     active: jax.Array
     qpos_trace: jax.Array | None = None
+    settle_feet: jax.Array | None = None
+    settle_ok: jax.Array | None = None
 
 
 @struct.dataclass
@@ -230,6 +259,16 @@ def sanitize(x: jax.Array) -> jax.Array:
 
 def _finite(d: mjx.Data) -> jax.Array:
     return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+
+
+def is_fallen(config: RolloutConfig, pos: jax.Array, quat: jax.Array,
+              stand_z: jax.Array) -> jax.Array:
+    """The fall test of one instant: the base (position ``pos`` [3], orientation ``quat`` [4]
+    w, x, y, z) is lower than ``config.min_base_height`` above ``stand_z`` (the mean height of
+    the current footholds), or its up axis tilts more than ``config.max_tilt`` from vertical.
+    Returns a [] bool (batch with ``vmap``)."""
+    up_z = geometry.quat_to_mat(quat)[2, 2]
+    return (pos[2] - stand_z < config.min_base_height) | (up_z < np.cos(config.max_tilt))
 
 
 def _measure(robot: Robot, plant: plant_lib.Plant, d: mjx.Data, key: jax.Array,
@@ -309,7 +348,6 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
     sensed0, terms0 = _measure(robot, plant, d0, key0, None)
     cs0 = ctrl.init(cc, params, sensed0, targets, n_act)
     feet0 = cs0.footholds[0]
-    body_geoms = robot.ids.body_collision_geoms
     limit = jnp.asarray(robot.torque_limit)
     lag_steps = int(round(cc.record_lag / cc.physics_dt))
     td_steps = np.round(cc.gait.touchdown * cc.period_steps).astype(np.int32)   # [4]
@@ -341,10 +379,8 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
             jnp.where(phase.in_stance[:, None], pts, carry.lifted[n, legs]))
         # Failure flags.
         stand_z = carry.cs.footholds[n, legs, 2].mean()
-        up_z = geometry.quat_to_mat(true.quat)[2, 2]
-        fallen = ((true.pos[2] - stand_z < config.min_base_height)
-                  | (up_z < np.cos(config.max_tilt)))
-        flags = _StepFlags(collision=jnp.any(_geom_touching(robot, d_next, body_geoms)),
+        fallen = is_fallen(config, true.pos, true.quat, stand_z)
+        flags = _StepFlags(collision=body_collision(robot, d_next),
                            fallen=fallen, nonfinite=~ok,
                            torque_ratio=jnp.abs(applied) / limit)
         return carry.replace(d=d_next, sensed=sensed, terms=terms, torques=torques, cs=cs,
@@ -388,7 +424,10 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
                              nonfinite=flags.nonfinite.any(),
                              torque_ratio=flags.torque_ratio.max(axis=0))
         carry = carry.replace(last_bad=summary.collision | summary.fallen | summary.nonfinite)
-        return carry, (rs, feet, summary, was_reset, qpos)
+        true = measurement.robot_state(robot, carry.d.qpos, carry.d.qvel,
+                                       carry.sensed.foot_contact, carry.terms)
+        end_feet = ctrl.contact_points(params, true)                     # judging only
+        return carry, (rs, feet, summary, was_reset, qpos, end_feet)
 
     def skip_cycle(carry: _Carry, c):
         rs = carry.sensed
@@ -397,7 +436,8 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
                 if config.record_qpos else None)
         return carry, (rs, ctrl.contact_points(params, rs),
                        _StepFlags(collision=none, fallen=none, nonfinite=none,
-                                  torque_ratio=jnp.zeros((4, 3))), none, qpos)
+                                  torque_ratio=jnp.zeros((4, 3))), none, qpos,
+                       jnp.zeros((4, 3), jnp.float32))
 
     def cycle(carry: _Carry, c):
         if num_transitions is None:
@@ -410,8 +450,8 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
                     key=key, cs=cs0, achieved=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     lifted=jnp.broadcast_to(feet0, (n_tr + 1, 4, 3)),
                     failed=jnp.zeros((), bool), targets=targets, last_bad=jnp.zeros((), bool))
-    carry, (states, feet, flags, was_reset, qpos_trace) = jax.lax.scan(cycle, carry0,
-                                                                        jnp.arange(t_total))
+    carry, (states, feet, flags, was_reset, qpos_trace, end_feet) = jax.lax.scan(
+        cycle, carry0, jnp.arange(t_total))
     targets = carry.targets
     final_state = carry.sensed
     states_all = jax.tree.map(lambda s, f: jnp.concatenate([s, f[None]], axis=0),
@@ -422,6 +462,10 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
                              persist=not config.reset_on_failure, num_active=n_act)
     err_h, slip, collision, fallen, nonfinite, success = out
     clean = sanitize
+    n_settle = config.settle_cycles
+    settle_feet = jax.lax.dynamic_slice_in_dim(end_feet, n_act, n_settle)
+    clean_cycle = ~(flags.collision | flags.fallen | flags.nonfinite)
+    settle_ok = jax.lax.dynamic_slice_in_dim(clean_cycle, n_act, n_settle)
     return Transitions(
         state_before=jax.tree.map(lambda s: clean(s[:n_tr]), states_all),
         state_after=jax.tree.map(lambda s: clean(s[1:n_tr + 1]), states_all),
@@ -439,6 +483,8 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         reset=was_reset[:n_tr],
         active=jnp.arange(n_tr) < n_act,
         qpos_trace=qpos_trace,
+        settle_feet=clean(settle_feet),
+        settle_ok=settle_ok,
     )
 
 
@@ -446,7 +492,8 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
                        lifted: jax.Array, cycle_collision: jax.Array, cycle_fallen: jax.Array,
                        cycle_nonfinite: jax.Array, bad_plan: jax.Array, persist: bool = True,
                        num_active: int | jax.Array | None = None):
-    """Per-transition errors and success flags from a rollout's records.
+    """Per-transition errors and success flags from a rollout's records (the rules of the
+    module docstring; ``mujoco_c.rollout_mujoco`` calls it too).
 
     Args:
       targets, achieved, lifted: [T, 4, 3] plan targets, contact points after touch-down and
@@ -460,7 +507,8 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
     Returns:
       contact error [T, 4], slip [T, 4], collision [T], fallen [T], nonfinite [T], success [T].
       A fall or a NaN persists (later transitions fail too); failures during the settle phase
-      count against the last transition.
+      count against the last transition. A transition with a foot's slip over
+      ``config.max_slip`` fails.
     """
     n_tr = targets.shape[0]
     err_h = jnp.linalg.norm((achieved - targets)[..., :2], axis=-1)
@@ -477,8 +525,9 @@ def transition_outcome(config: RolloutConfig, targets: jax.Array, achieved: jax.
     settle_fail = jnp.any(settle & (jnp.asarray(cycle_collision) | jnp.asarray(cycle_fallen)
                                     | jnp.asarray(cycle_nonfinite)))
     active = jnp.arange(n_tr) < n_act
+    slipped = jnp.any(slip > config.max_slip, axis=-1)
     success = (~collision & ~fallen & ~nonfinite & jnp.all(err_3d <= config.e_max, axis=-1)
-               & ~bad_plan & active)
+               & ~slipped & ~bad_plan & active)
     success = success & ~(settle_fail & (jnp.arange(n_tr) == n_act - 1))
     return err_h, slip, collision, fallen, nonfinite, success
 

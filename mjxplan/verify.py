@@ -1,12 +1,21 @@
 """Batched verification of contact plans on stepping stones in MJX (DESIGN.md §5).
 
 ``verify_one`` rolls one whole plan out from the robot standing on the start stones of a
-terrain and applies the plan success test: every transition succeeds (no collision, no fall,
-no NaN, every foot within ``e_max`` of its target, in 3-D, so a foot that drops off a stone
-fails), every foot lands on the top face of its target's stone, and after the settle period the
-four feet rest on the goal stones: the touch-down contact and the contact at the end of the
-settle period both lie on the goal stone's top face, and the foot moved less than
-``settle_slip`` in between.
+terrain and applies the plan success test (``plan_outcome``):
+
+- every transition succeeds (``rollout.transition_outcome``: no collision of a non-foot geom
+  with ground or stones, no fall (tilt over 0.5 rad, base too low), no NaN, every foot within
+  ``e_max`` of its target in 3-D, so a foot that drops off a stone fails, and no foot slipping
+  more than 2 cm on its stone);
+- every foot lands on the top face of its target's stone;
+- the goal is held (``on_goal``): the last transition's touch-downs lie on the goal stones'
+  top faces, the feet moved less than ``settle_slip`` from there to the end of the settle
+  period, and at ``goal_checks`` (3) consecutive checks one gait period apart, the ends of the
+  settle cycles after the last transition, the robot stands: no collision, fall or NaN since
+  the last transition, and every foot's contact point on its goal stone's top face. Hence
+  the rollout's ``settle_cycles`` must be at least ``goal_checks``: verification rollouts run
+  3 settle cycles (1.5 s for the jump, 2.25 s for the trot) where they ran 1, two gait periods
+  more per plan (a 4-transition straight plan: 5 -> 7 cycles).
 
 ``make_verify_fn`` builds the jitted, vmapped batch of it (plans on one terrain, or one terrain
 per plan); callers that verify many times (the planner, the benchmarks) build it once and keep
@@ -38,23 +47,40 @@ class VerifyConfig:
     """Static settings of ``verify``.
 
     Attributes:
-      rollout: rollout settings (gait, controller; ``settle_cycles`` >= 1 is the settle period).
+      rollout: rollout settings (gait, controller; ``settle_cycles`` >= ``goal_checks`` is
+        the settle period).
       hold_seconds: joint-PD hold on the start stones before the plan starts.
       settle_slip: largest horizontal foot motion (m) on a goal stone from touch-down to the
-        end of the settle period.
+        end of the settle period (the rollout's ``max_slip`` rule fails the last transition
+        at the same 2 cm).
       top_tolerance: a foot rests on a stone when its contact point is within the top face
         and no lower than this below the top (m).
+      goal_checks: the goal is held at this many consecutive checks one gait period apart
+        (the ends of the first ``goal_checks`` settle cycles).
     """
 
     rollout: rollout_lib.RolloutConfig
     hold_seconds: float = 0.3
     settle_slip: float = 0.02
     top_tolerance: float = 0.01
+    goal_checks: int = 3
+
+    def __post_init__(self):
+        if self.goal_checks < 1 or self.rollout.settle_cycles < self.goal_checks:
+            raise ValueError(f"verification needs settle_cycles >= goal_checks >= 1 (the goal "
+                             f"is checked at the end of each settle cycle); got settle_cycles "
+                             f"{self.rollout.settle_cycles}, goal_checks {self.goal_checks}")
+
+
+#: Settle cycles of verification rollouts: one per goal check.
+GOAL_CHECKS = 3
 
 
 def default_verify_config(gait: str) -> VerifyConfig:
-    """The verification settings of ``gait`` ("jump" or "trot")."""
-    return VerifyConfig(rollout=rollout_lib.default_rollout_config(gait))
+    """The verification settings of ``gait`` ("jump" or "trot"): ``GOAL_CHECKS`` settle
+    cycles, one goal check at the end of each."""
+    return VerifyConfig(rollout=rollout_lib.default_rollout_config(
+        gait, settle_cycles=GOAL_CHECKS), goal_checks=GOAL_CHECKS)
 
 
 @struct.dataclass
@@ -65,7 +91,8 @@ class Verification:
       success: [] plan success (every transition succeeds, every foot lands on the stone of
         its target, and the feet rest on the goal).
       landed: [T] every foot's achieved contact lies on the top face of its target's stone.
-      on_goal: [] the four feet rest on the goal stones after the settle period.
+      on_goal: [] the goal is held: the four feet land on the goal stones and rest there at
+        the ``goal_checks`` checks after the last transition (see the module docstring).
       contact_error: [] mean horizontal target-to-achieved distance over the plan (m).
       transitions: the per-transition records (``rollout.Transitions`` [T]).
     """
@@ -107,10 +134,37 @@ def _verify_one(robot, config, params, terrain, plan, residual_fn,
     tr = rollout_lib.rollout(robot, config.rollout, params, plan, qpos=d.qpos, qvel=d.qvel,
                              residual_fn=residual_fn, model=m, num_transitions=num_transitions,
                              plant=plant, key=key)
+    return plan_outcome(config, terrain, tr)
+
+
+def goal_held(config: VerifyConfig, terrain: Terrain, settle_feet: jax.Array,
+              settle_ok: jax.Array) -> jax.Array:
+    """[] bool: the robot stands on the goal at the ``config.goal_checks`` checks after the
+    last transition: at check k (the end of settle cycle k) every foot's contact point
+    ``settle_feet[k]`` [4, 3] lies on its goal stone's top face, and settle cycles 1..k had no
+    collision, fall or NaN (``settle_ok`` [S])."""
+    k = config.goal_checks
+    if settle_feet.shape[0] < k:
+        raise ValueError(f"{settle_feet.shape[0]} settle records for {k} goal checks")
+    on = jax.vmap(lambda p: jnp.all(terrain_lib.on_stones(terrain, terrain.goal, p,
+                                                          config.top_tolerance)))(
+        settle_feet[:k])
+    standing = jnp.cumsum(~settle_ok[:k]) == 0                        # clean so far
+    return jnp.all(on & standing)
+
+
+def plan_outcome(config: VerifyConfig, terrain: Terrain,
+                 tr: rollout_lib.Transitions) -> Verification:
+    """The plan success test of the module docstring on one rollout's records ``tr`` [T]
+    (``tr.active`` marks the executed transitions; the settle records follow the last)."""
+    if tr.settle_feet is None or tr.settle_ok is None:
+        raise ValueError("the goal-held test needs the rollout's settle records "
+                         "(Transitions.settle_feet, settle_ok)")
     last = jnp.sum(tr.active) - 1
-    on_goal = (jnp.all(terrain_lib.on_stones(terrain, terrain.goal, tr.achieved[last],
+    touched = (jnp.all(terrain_lib.on_stones(terrain, terrain.goal, tr.achieved[last],
                                              config.top_tolerance))
                & jnp.all(tr.slip[last] <= config.settle_slip))
+    on_goal = touched & goal_held(config, terrain, tr.settle_feet, tr.settle_ok)
     target_stone = terrain_lib.stone_under(terrain, tr.targets)              # [T, 4]
     landed = jax.vmap(lambda s, p: jnp.all(terrain_lib.on_stones(terrain, s, p,
                                                                  config.top_tolerance)))(
