@@ -87,9 +87,13 @@ def terrain_mj_model(robot: Robot, terrain: Terrain,
     """
     m0 = robot.mj_model
     stones = robot.ids.stone_geoms
-    if len(stones) != terrain.num_stones or np.ndim(terrain.sides) != 1:
-        raise ValueError(f"terrain_mj_model needs one terrain of {len(stones)} stones (the "
-                         f"robot's scene); got stones of shape {np.shape(terrain.sides)}")
+    if np.ndim(terrain.sides) != 1:
+        raise ValueError(f"terrain_mj_model takes one terrain, got a batch of shape "
+                         f"{np.shape(terrain.sides)[:-1]}")
+    if len(stones) != terrain.num_stones:
+        raise ValueError(f"the robot's scene has {len(stones)} stones, the terrain "
+                         f"{terrain.num_stones}; load it with robot.load(num_stones="
+                         f"{terrain.num_stones})")
     plant = plant_lib.ideal(robot) if plant is None else plant
     world = terrain_lib.world_model(robot, terrain, plant_lib.base_model(robot, plant))
     pos, size = np.asarray(world.geom_pos, np.float64), np.asarray(world.geom_size, np.float64)

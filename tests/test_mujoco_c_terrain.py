@@ -86,10 +86,13 @@ def test_feet_and_shanks_touch_the_stones_in_c(stones, terrain):
     assert not any("floor" in p for p in touching)
 
 
-def test_terrain_model_refuses_a_scene_without_its_stones(go2, terrain):
-    with pytest.raises(ValueError, match="needs one terrain of 0 stones") as e:
+def test_terrain_model_refuses_a_scene_without_its_stones_or_a_batch(go2, stones, terrain):
+    with pytest.raises(ValueError, match="scene has 0 stones, the terrain 35") as e:
         mujoco_c.terrain_mj_model(go2, terrain)
     assert "\n" not in str(e.value)
+    batch = jax.tree.map(lambda x: jnp.stack([x, x]), terrain)
+    with pytest.raises(ValueError, match="takes one terrain"):
+        mujoco_c.terrain_mj_model(stones, batch)
 
 
 def test_rollout_on_stones_in_c(stones, terrain):
