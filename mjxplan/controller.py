@@ -37,6 +37,7 @@ from mjxplan import gait as gait_lib
 from mjxplan import geometry
 from mjxplan import measurement
 from mjxplan import mpc
+from mjxplan import observer as observer_lib
 from mjxplan import robot as robot_lib
 from mjxplan import wbc
 from mjxplan.gait import Gait
@@ -58,6 +59,7 @@ class ControllerConfig:
       flight_retraction: in a flight gait, how far the feet are pulled towards the base at
         mid-flight (m). The base's own rise gives ground clearance; retracting the legs
         swaps angular momentum with the trunk and pitches it.
+      observer: the online estimate of unmodelled joint losses (``observer``).
     """
 
     gait: Gait
@@ -68,6 +70,7 @@ class ControllerConfig:
     touchdown_weight: float = 3.0
     record_lag: float = 0.03
     flight_retraction: float = 0.0
+    observer: observer_lib.ObserverConfig = observer_lib.ObserverConfig()
 
     def __post_init__(self):
         period_steps = self.gait.period / self.physics_dt
@@ -169,6 +172,7 @@ class ControllerState:
       info: diagnostics of the latest solve.
       num_transitions: [] int, the transitions of the plan that are executed (<= T); the
         settle phase starts after them and later footholds are ignored.
+      observer: the joint-loss estimator's state.
     """
 
     step: jax.Array
@@ -179,6 +183,7 @@ class ControllerState:
     forces: jax.Array
     info: mpc.SolveInfo
     num_transitions: jax.Array
+    observer: observer_lib.LossObserver
 
 
 def contact_points(params: ControllerParams, rs: RobotState) -> jax.Array:
@@ -202,7 +207,8 @@ def init(config: ControllerConfig, params: ControllerParams, rs: RobotState,
                            forces=mpc.gravity_sharing_forces(contact, params.mpc.mass),
                            info=zero_info, num_transitions=jnp.asarray(
                                plan.shape[0] if num_transitions is None else num_transitions,
-                               jnp.int32))
+                               jnp.int32),
+                           observer=observer_lib.init(rs))
 
 
 def _pose_of(footholds: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -381,10 +387,15 @@ def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerSt
         swing_pos, swing_vel = gait_lib.swing_trajectory(liftoff + up, target,
                                                          phase.swing_progress,
                                                          g.swing_duration, g.step_height)
+    # Joint losses: learnt from the legs swinging free of the ground, compensated on all.
+    free = ~phase.in_stance & ~rs.foot_contact
+    obs = observer_lib.update(config.observer, cs.observer, rs, free, config.physics_dt)
     tau = wbc.leg_torques(feet, rs, phase.in_stance, cs.forces[0], swing_pos, swing_vel,
-                          params.gains, params.torque_limit)
+                          params.gains, params.torque_limit,
+                          observer_lib.compensation(config.observer, obs, rs.dq))
     return cs.replace(step=cs.step + 1, liftoff=liftoff, liftoff_base=liftoff_base,
-                      liftoff_basevel=liftoff_basevel), tau
+                      liftoff_basevel=liftoff_basevel,
+                      observer=observer_lib.record_torque(obs, tau)), tau
 
 
 def step(config: ControllerConfig, params: ControllerParams, cs: ControllerState,

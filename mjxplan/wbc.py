@@ -143,7 +143,7 @@ def stance_inertia(feet: FeetKinematics, rs: RobotState) -> jax.Array:
 
 def leg_torques(feet: FeetKinematics, rs: RobotState, stance: jax.Array, forces: jax.Array,
                 swing_pos: jax.Array, swing_vel: jax.Array, gains: WBCGains,
-                torque_limit: jax.Array) -> jax.Array:
+                torque_limit: jax.Array, feedforward: jax.Array | None = None) -> jax.Array:
     """Joint torques of the four legs.
 
     Args:
@@ -154,6 +154,8 @@ def leg_torques(feet: FeetKinematics, rs: RobotState, stance: jax.Array, forces:
       swing_pos, swing_vel: [4, 3] swing-foot targets (world) for the other legs.
       gains: torque-layer gains.
       torque_limit: [4, 3] motor limits.
+      feedforward: [4, 3] torques added to every leg before clipping (the estimated joint
+        losses' compensation, ``observer``), or None.
 
     Returns:
       [4, 3] torques, clipped.
@@ -163,4 +165,6 @@ def leg_torques(feet: FeetKinematics, rs: RobotState, stance: jax.Array, forces:
     f_swing = gains.swing_kp * (swing_pos - feet.pos) + gains.swing_kd * (swing_vel - feet.vel)
     tau_swing = jnp.einsum("ljx,lx->lj", jt, f_swing) + rs.leg_bias
     tau = jnp.where(stance[:, None], tau_stance, tau_swing)
+    if feedforward is not None:
+        tau = tau + feedforward
     return jnp.clip(tau, -torque_limit, torque_limit)
