@@ -15,7 +15,9 @@ terrain and applies the plan success test (``plan_outcome``):
   the last transition, and every foot's contact point on its goal stone's top face. Hence
   the rollout's ``settle_cycles`` must be at least ``goal_checks``: verification rollouts run
   3 settle cycles (1.5 s for the jump, 2.25 s for the trot) where they ran 1, two gait periods
-  more per plan (a 4-transition straight plan: 5 -> 7 cycles).
+  more per plan: a 4-transition straight plan simulates 1 900 physics steps instead of 1 400
+  (jump; trot 2 775 instead of 2 025, with the 0.3 s start hold), +36 %; measured on the
+  2-core CPU (4 such plans in one call, jump, ideal plant): 1.09 -> 1.45 s (+33 %).
 
 ``make_verify_fn`` builds the jitted, vmapped batch of it (plans on one terrain, or one terrain
 per plan); callers that verify many times (the planner, the benchmarks) build it once and keep
