@@ -18,8 +18,8 @@ Settings (one row per setting and gait, appended to BENCHMARKS.md):
 
 A plan agrees when C and MJX give every transition the same success flag (and, on stones, the
 same plan verdict). Contact-error differences are over the feet of transitions both succeed in.
-With ``--state`` every finished plan is kept in a JSON file and a rerun with the same arguments
-goes on from there.
+With ``--state`` every finished plan (and the screening's progress) is kept in a JSON file and
+a rerun goes on from there; a setting run with other arguments starts again.
 """
 
 from __future__ import annotations
@@ -56,22 +56,35 @@ TOLERANCE = 0.005
 
 
 class State:
-    """Finished work, kept in a JSON file (``--state``) or in memory; a file written with other
-    arguments is refused."""
+    """Finished work, kept in a JSON file (``--state``) or in memory. Each setting and gait
+    is a section with the arguments it depends on (``section``): a section written with other
+    arguments is started again; the planner's searches are kept apart, by gait, ratio and
+    budget, whatever the section."""
 
-    def __init__(self, path: str | None, fingerprint: dict):
+    def __init__(self, path: str | None):
         self.path = Path(path) if path else None
-        self.data = {"fingerprint": fingerprint}
+        self.data = {}
         if self.path and self.path.exists():
             try:
-                data = json.loads(self.path.read_text())
+                self.data = json.loads(self.path.read_text())
             except (OSError, json.JSONDecodeError) as e:
                 raise SystemExit(f"benchmarks.agreement: error: cannot read --state "
                                  f"{self.path}: {e}") from None
-            if data.get("fingerprint") != fingerprint:
-                raise SystemExit(f"benchmarks.agreement: error: --state {self.path} was written "
-                                 "with other arguments; remove it or pass another file")
-            self.data = data
+            if not isinstance(self.data, dict):
+                raise SystemExit(f"benchmarks.agreement: error: --state {self.path} is not a "
+                                 "state file of this benchmark")
+
+    def section(self, name: str, fingerprint: dict) -> None:
+        """Keeps section ``name``'s entries if they were made with ``fingerprint``."""
+        key = f"{name}/fingerprint"
+        if self.data.get(key) != fingerprint:
+            stale = [k for k in self.data if k.startswith(name + "/")]
+            if stale:
+                print(f"--state: {name} was run with other arguments; starting it again",
+                      flush=True)
+            for k in stale:
+                del self.data[k]
+            self.put(key, fingerprint)
 
     def get(self, key: str):
         return self.data.get(key)
@@ -107,6 +120,8 @@ def flat(gait: str, args, state: State) -> list[dict]:
                                             args.transitions))
     keys = jax.random.split(jax.random.key(args.seed + 1), args.plans)
     name = f"flat/{gait}"
+    state.section(name, {"plant": args.plant, "plans": args.plans,
+                         "transitions": args.transitions, "seed": args.seed})
     mjx_out = state.get(f"{name}/mjx")
     if mjx_out is None:
         t0 = time.perf_counter()
@@ -170,7 +185,7 @@ def _planner_candidates(gait: str, args, state: State, skip: set[int]):
     for k in range(0, len(todo), args.batch):
         found = []
         for seed in todo[k:k + args.batch]:
-            key = f"stones/{gait}/planner/{seed}"
+            key = f"planner/{gait}/{args.ratio:g}/{args.max_rollouts}/{seed}"
             if state.get(key) is None:
                 if planner is None:
                     planner = search.Planner(search.PlannerConfig(
@@ -194,16 +209,22 @@ def stones(gait: str, args, state: State) -> list[dict]:
     params = ctrl.default_params(robot)
     plant = _plant(robot, args.plant)
     name = f"stones/{gait}"
-    chosen = state.get(f"{name}/mjx")
-    if chosen is None:
+    state.section(name, {"plant": args.plant, "plans": args.plans, "ratio": args.ratio,
+                         "seeds": args.seeds, "stone_plans": args.stone_plans,
+                         "search_seeds": args.search_seeds, "max_rollouts": args.max_rollouts})
+    screen_state = state.get(f"{name}/screen") or {"chosen": [], "counts": {}, "done": []}
+    chosen, counts = screen_state["chosen"], screen_state["counts"]
+    done = {(src, seed) for src, seed in screen_state["done"]}
+    if state.get(f"{name}/mjx") is None:
         fn = verify_lib.make_verify_fn(robot, cfg, batched_terrain=True)
-        chosen, counts, t0 = [], {}, time.perf_counter()
+        t0 = time.perf_counter()
 
         def screen(queue):
             """MJX verification of ``queue`` in order, a batch at a time, each batch of one plan
             length (padded to MAX_TRANSITIONS, the padding not executed: ``num_transitions``)
-            and of one size (filled up with repeats): one compilation."""
-            queue = [c for c in queue if len(c["plan"]) <= MAX_TRANSITIONS]
+            and of one size (filled up with repeats): one compilation. Progress is kept."""
+            queue = [c for c in queue if len(c["plan"]) <= MAX_TRANSITIONS
+                     and (c["source"], c["seed"]) not in done]
             while queue and len(chosen) < args.plans:
                 n = len(queue[0]["plan"])
                 batch = [c for c in queue if len(c["plan"]) == n][:args.batch]
@@ -219,9 +240,12 @@ def stones(gait: str, args, state: State) -> list[dict]:
                 for i, c in enumerate(batch):
                     tried, ok = counts.get(c["source"], (0, 0))
                     counts[c["source"]] = (tried + 1, ok + bool(v.success[i]))
+                    done.add((c["source"], c["seed"]))
                     if v.success[i] and len(chosen) < args.plans:
                         tr = jax.tree.map(lambda x: x[i, :n], v.transitions)
                         chosen.append(c | {"mjx": _outcome(tr, v.success[i])})
+                state.put(f"{name}/screen", {"chosen": chosen, "counts": counts,
+                                             "done": sorted(done)})
                 print(f"{name}: MJX accepted {len(chosen)} ({counts}, "
                       f"{time.perf_counter() - t0:.0f} s)", flush=True)
 
@@ -233,7 +257,7 @@ def stones(gait: str, args, state: State) -> list[dict]:
                 if len(chosen) >= args.plans:
                     break
         state.put(f"{name}/mjx", chosen)
-        state.put(f"{name}/screened", counts)
+    chosen = state.get(f"{name}/mjx")
     driver = mujoco_c.Driver(robot, cfg.rollout)
     out = []
     for i, c in enumerate(chosen):
@@ -334,9 +358,9 @@ def main(argv=None) -> None:
     p.add_argument("--transitions", type=_positive, default=10,
                    help="transitions of the flat plans")
     p.add_argument("--seed", type=int, default=0, help="key of the flat plans")
-    p.add_argument("--seeds", type=_seeds, default=_seeds("0-399"),
+    p.add_argument("--seeds", type=_seeds, default=_seeds("0-2999"),
                    help="terrain seeds of the straight reference plans, A-B or a,b,c "
-                        "(default 0-399)")
+                        "(default 0-2999: about 7 %% of the terrains have one)")
     p.add_argument("--stone-plans", nargs="*", default=list(STONE_PLANS),
                    help="search record CSVs whose found plans are stone candidates")
     p.add_argument("--ratio", type=_ratio, default=0.7,
@@ -352,8 +376,7 @@ def main(argv=None) -> None:
     for path in args.stone_plans:
         if "stones" in args.settings and not Path(path).is_file():
             p.error(f"--stone-plans: no file {path}")
-    fingerprint = {k: v for k, v in vars(args).items() if k != "state"}
-    state = State(args.state, fingerprint)
+    state = State(args.state)
     commits = sorted(set(state.get("commits") or []) | {common.commit()})
     state.put("commits", commits)
     rows, notes = [], []
@@ -362,7 +385,7 @@ def main(argv=None) -> None:
             results = (flat if setting == "flat" else stones)(gait, args, state)
             rows.append(row(setting, gait, args.plant, results))
             if setting == "stones":
-                counts = state.get(f"stones/{gait}/screened")
+                counts = (state.get(f"stones/{gait}/screen") or {}).get("counts", {})
                 notes.append(f"{gait}: " + ", ".join(
                     f"{sum(r['source'] == s for r in results)} {s} (MJX accepted {ok} of {n} "
                     f"screened)" for s, (n, ok) in counts.items()))
