@@ -33,9 +33,9 @@ def test_collision_pairs_only_robot_against_world(go2):
     pairs = stand.collision_pairs(m)
     print(f"\nMJX collision pairs ({len(pairs)}): {pairs}")
     robot_geoms = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in go2.ids.collision_geoms}
-    assert robot_geoms == {"trunk"} | {f"{leg}_{part}" for leg in robot_lib.LEGS
-                                       for part in ("foot", "shank")}
-    assert len(pairs) == 9
+    assert robot_geoms == {"trunk", "head"} | {f"{leg}_{part}" for leg in robot_lib.LEGS
+                                               for part in ("foot", "shank", "thigh", "hip")}
+    assert len(pairs) == 18                         # one per robot collision geom
     for a, b in pairs:
         assert "floor" in (a, b), f"self-collision pair {a}-{b}"
         assert ({a, b} - {"floor"}) <= robot_geoms
