@@ -43,6 +43,12 @@ MAX_SPEED = (30.1, 30.1, 15.7)
 #: torque-speed curve for the Go2's motors; a DC motor's falls linearly from stall to no load,
 #: and the drivers hold full current up to a speed of this order.
 KNEE_FRACTION = 0.6
+#: The smallest joint friction loss written into an MJX model (N m). MJX allocates a friction
+#: constraint row per joint with friction loss when the model is put on the device; a row whose
+#: friction loss is then set to exactly 0 does not act as "no friction" (measured: one step of
+#: the nominal plant's joints moved differently from MuJoCo C, and a jump plan collapsed), while
+#: 1e-6 N m gives MuJoCo C's step to the rounding.
+FRICTIONLOSS_FLOOR = 1e-6
 #: The longest actuation delay a plant may have (physics steps): the torque buffer's length.
 MAX_DELAY_STEPS = 2
 
@@ -243,7 +249,8 @@ def base_model(robot: Robot, plant: Plant | None) -> mjx.Model:
 
 def scene_model(robot: Robot, plant: Plant, model: mjx.Model) -> mjx.Model:
     """``model`` (flat ground or a stone world, built on ``base_model``) with ``plant``'s
-    per-world fields written in: joint damping and friction loss, body masses and inertias,
+    per-world fields written in: joint damping and friction loss (at least
+    ``FRICTIONLOSS_FLOOR``), body masses and inertias,
     the payload, the trunk COM, and the friction of feet, ground and stones (traceable).
     Idempotent: the values are set from the robot's own model, not scaled in place."""
     ids = robot.ids
@@ -261,7 +268,7 @@ def scene_model(robot: Robot, plant: Plant, model: mjx.Model) -> mjx.Model:
     friction = model.geom_friction.at[world, 0].set(plant.friction)
     return model.replace(dof_damping=model.dof_damping.at[dof].set(plant.damping.ravel()),
                          dof_frictionloss=model.dof_frictionloss.at[dof].set(
-                             plant.frictionloss.ravel()),
+                             jnp.maximum(plant.frictionloss.ravel(), FRICTIONLOSS_FLOOR)),
                          body_mass=mass, body_inertia=inertia, body_ipos=ipos,
                          geom_friction=friction)
 

@@ -112,3 +112,27 @@ def test_the_controller_reads_its_own_model_not_the_plant(go2):
     dofs = measurement.controller_dofs(go2)
     plant_m = np.asarray(mjx.full_m(m, d))[dofs][:, dofs]
     assert plant_m[0, 0] > 1.4 * float(rs.mass_matrix[0, 0])           # the plant is heavier
+
+
+def test_zero_friction_loss_steps_as_in_mujoco_c(go2):
+    """A plant without friction loss: one MJX step of swinging joints matches MuJoCo C (MJX's
+    preallocated friction rows set to exactly 0 did not: ``plant.FRICTIONLOSS_FLOOR``)."""
+    import mujoco
+
+    from mjxplan import mujoco_c
+    p = plant_lib.nominal(go2).replace(frictionloss=jnp.zeros((4, 3)))
+    dofs = go2.ids.joint_dof.ravel()
+    qpos = rollout.settle_qpos(go2)
+
+    def mjx_step(p):
+        m = plant_lib.scene_model(go2, p, go2.plant_mjx_model)
+        d = rollout.init_data(go2, qpos, model=m)
+        return mjx.step(m, d.replace(qvel=d.qvel.at[dofs].set(3.0))).qvel[dofs]
+
+    m_c = mujoco_c.plant_model(go2, p)
+    d_c = mujoco.MjData(m_c)
+    d_c.qpos[:] = qpos
+    mujoco.mj_forward(m_c, d_c)
+    d_c.qvel[dofs] = 3.0
+    mujoco.mj_step(m_c, d_c)
+    np.testing.assert_allclose(np.asarray(jax.jit(mjx_step)(p)), d_c.qvel[dofs], atol=2e-3)
