@@ -400,7 +400,9 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         n = jnp.arange(n_tr + 1)[:, None, None]
         fh = jnp.where(n >= c, carry.cs.footholds + shift, carry.cs.footholds)
         tg = jnp.where(n[:-1] >= c, carry.targets + shift, carry.targets)   # transitions >= c
-        cs = cs0.replace(step=carry.cs.step, footholds=fh)
+        # The same robot stands up again: the controller keeps what it has learnt of its joints.
+        learnt = cs0.observer.replace(gram=carry.cs.observer.gram, moment=carry.cs.observer.moment)
+        cs = cs0.replace(step=carry.cs.step, footholds=fh, observer=learnt)
         return carry.replace(d=d0, sensed=sensed0, terms=terms0, torques=jnp.zeros_like(
             carry.torques), cs=cs, targets=tg, failed=jnp.zeros((), bool))
 
