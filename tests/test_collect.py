@@ -192,8 +192,12 @@ def test_training_writes_checkpoints_and_metrics(trained):
                                           targets.at[:, :, 2].set(plane + above)))
     np.testing.assert_allclose(networks.predict_transition(pred, state, feet, targets, above)[1],
                                raw[:, 22:].reshape(5, 4, 3), atol=1e-6)
-    assert not jnp.allclose(networks.predict_transition(pred, state, feet, targets, above)[1],
-                            res_bumpy)
+    # ... and not as on the plane (bumpy), which it would compute bit for bit if it ignored
+    # ``above``. Exact inequality: the tiny model's outputs reach 1e3 and the heights move
+    # them by ~1e-3, inside allclose's relative tolerance for some trained weights.
+    assert not np.array_equal(
+        np.asarray(networks.predict_transition(pred, state, feet, targets, above)[1]),
+        np.asarray(res_bumpy))
     assert pred.config.height_range > 0                  # TINY plans have target heights
     # A level-field model (height_range 0) takes the contacts to lie on the ground.
     level = pred.replace(config=dataclasses.replace(pred.config, height_range=0.0))
