@@ -10,11 +10,11 @@ Stepping stones: ``terrain_mj_model`` compiles a C model of one terrain from an 
 scene file, the collision settings of ``robot.mj_model``, the stones where
 ``terrain.world_model`` puts them in MJX, the floor at the terrain's ground), then writes the
 plant in as on flat ground. Writing the stones' ``geom_pos`` / ``geom_size`` into a copy of the
-compiled model instead does not work in C: world geoms live in a static bounding-volume tree
-and have ``geom_sameframe`` set at compile time, so the moved stones get no foot contacts and the
-floor stays where it was. ``rollout_mujoco(..., terrain=...)`` runs on that model;
-``verify_mujoco`` is ``verify.verify_one`` in C (the start hold, the rollout, the plan success
-test of ``plan_outcome``).
+compiled model instead does not work in C (tried, issue 19): world geoms sit in a bounding-volume
+tree and get ``geom_sameframe`` at compile time, so the robot standing on moved stones touches
+none of them and the floor still acts at z = 0. ``rollout_mujoco(..., terrain=...)`` runs on
+that model, with the settle records ``verify.plan_outcome`` reads; ``verify_mujoco`` is
+``verify.verify_one`` in C (the start hold, the rollout, ``verify.plan_outcome``).
 
 Shape legend: ``T`` transitions, ``4`` legs, ``3`` xyz / joints of a leg.
 """
@@ -31,10 +31,10 @@ import numpy as np
 
 from mjxplan import controller as ctrl
 from mjxplan import gait as gait_lib
-from mjxplan import geometry
 from mjxplan import measurement
 from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
+from mjxplan import rollout as rollout_lib
 from mjxplan import terrain as terrain_lib
 from mjxplan import verify as verify_lib
 from mjxplan.robot import Robot, mjx, settle_qpos
@@ -138,9 +138,11 @@ class Driver:
     and pass it to every ``rollout_mujoco`` / ``verify_mujoco`` call of that config to compile
     once (controller parameters and plants are arguments, not compiled in).
 
-    ``control`` is one physics step of the controller and the plant's motors with what the
-    records and the fall test read of the true state; ``view`` the controller's view of a
-    measurement; ``sense`` the plant's noise; ``contact_points`` the feet's contact points.
+    ``control`` is one physics step of the controller (re-planning when due, as
+    ``rollout.rollout`` does at the start of each re-plan interval) and the plant's motors, with
+    what the records and the fall test (``rollout.is_fallen``) read of the true state; ``view``
+    the controller's view of a measurement; ``sense`` the plant's noise; ``contact_points`` the
+    feet's contact points.
     """
 
     def __init__(self, robot: Robot, config: RolloutConfig):
@@ -148,17 +150,21 @@ class Driver:
         cc = config.controller
         legs = np.arange(4)
 
+        def replan(params, cs, rs):
+            cs = ctrl.replan(cc, params, cs, rs)
+            return cs.replace(forces=jnp.nan_to_num(cs.forces))
+
         def control(params, plant, cs, rs, qpos, qvel, terms, buffer, n_tr):
             true = measurement.robot_state(robot, qpos, qvel, rs.foot_contact,
                                            terms)             # records and judging only
             phase = gait_lib.foot_phase(cc.gait, cs.step * cc.physics_dt, n_tr)
             pts = ctrl.contact_points(params, true)
-            up = geometry.quat_to_mat(true.quat)[2, 2]
             stand_z = cs.footholds[phase.foothold, legs, 2].mean()
-            fallen = ((true.pos[2] - stand_z < config.min_base_height)
-                      | (up < np.cos(config.max_tilt)))
+            fallen = rollout_lib.is_fallen(config, true.pos, true.quat, stand_z)
             k = cs.step
-            cs, tau = ctrl.step(cc, params, cs, rs)
+            cs = jax.lax.cond(k % cc.replan_steps == 0, lambda c: replan(params, c, rs),
+                              lambda c: c, cs)
+            cs, tau = ctrl.torques(cc, params, cs, rs)
             applied, buffer = plant_lib.actuate(plant, jnp.nan_to_num(tau), true.dq, buffer)
             return cs, buffer, (k, phase.foothold, phase.in_stance, pts, fallen, applied)
 
@@ -243,7 +249,7 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
     n_cycles = n_tr + config.settle_cycles
     flags = np.zeros((3, n_cycles), bool)                              # collision, fall, nan
     peak = np.zeros((n_cycles, 4, 3))
-    states, feet_before = [], []
+    states, feet_before, end_feet = [], [], []
     body = set(robot.ids.body_collision_geoms.tolist())
     limit = robot.torque_limit
     buffer = jnp.zeros((plant_lib.MAX_DELAY_STEPS + 1, 4, 3), jnp.float32)
@@ -270,9 +276,13 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
             rs, terms = measure(jax.random.fold_in(key, k), terms)
         if flags[2, c]:
             break
+        true = driver.view(f32(d.qpos), f32(d.qvel), rs.foot_contact, terms)
+        end_feet.append(np.asarray(driver.contact_points(params, true)))   # judging only
     while len(states) < n_cycles:                                        # after a NaN
         states.append(states[-1])
         feet_before.append(feet_before[-1])
+    while len(end_feet) < n_cycles:
+        end_feet.append(end_feet[-1] if end_feet else feet0)
     states.append(rs)
     stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)       # noqa: E731
     err_h, slip, collision, fallen, nonfinite, success = transition_outcome(
@@ -295,6 +305,8 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
         peak_torque_ratio=jnp.asarray(peak[:n_tr]),
         reset=jnp.zeros(n_tr, bool),
         active=jnp.ones(n_tr, bool),
+        settle_feet=sanitize(jnp.asarray(np.stack(end_feet[n_tr:]), jnp.float32)),
+        settle_ok=jnp.asarray(~flags[:, n_tr:].any(axis=0)),
     )
 
 
@@ -316,31 +328,13 @@ def hold_mujoco(robot: Robot, m: mujoco.MjModel, d: mujoco.MjData, q_ref: np.nda
         mujoco.mj_step(m, d)
 
 
-def plan_outcome(config: verify_lib.VerifyConfig, terrain: Terrain,
-                 tr: Transitions) -> verify_lib.Verification:
-    """The plan success test of ``verify.verify_one`` on one rollout's records (all
-    transitions executed): every transition succeeds and lands on its target's stone, and the
-    feet rest on the goal stones after the settle period. The same expressions as there
-    (``tests/test_mujoco_c_terrain.py`` checks it reproduces ``verify_one`` on MJX records)."""
-    on_goal = (jnp.all(terrain_lib.on_stones(terrain, terrain.goal, tr.achieved[-1],
-                                             config.top_tolerance))
-               & jnp.all(tr.slip[-1] <= config.settle_slip))
-    target_stone = terrain_lib.stone_under(terrain, tr.targets)              # [T, 4]
-    landed = jax.vmap(lambda s, p: jnp.all(terrain_lib.on_stones(terrain, s, p,
-                                                                 config.top_tolerance)))(
-        target_stone, tr.achieved)
-    return verify_lib.Verification(success=jnp.all(tr.success & landed) & on_goal,
-                                   landed=landed, on_goal=on_goal,
-                                   contact_error=tr.contact_error.mean(), transitions=tr)
-
-
 def verify_mujoco(robot: Robot, config: verify_lib.VerifyConfig,
                   params: ctrl.ControllerParams, terrain: Terrain, plan: np.ndarray,
                   plant: plant_lib.Plant | None = None, key: jax.Array | None = None,
                   driver: Driver | None = None) -> verify_lib.Verification:
     """``verify.verify_one`` in MuJoCo C: one plan [T, 4, 3] on one terrain, from the robot
     standing on the start stones after ``config.hold_seconds`` of joint-PD hold on the plant,
-    judged by ``plan_outcome``.
+    judged by ``verify.plan_outcome`` (the same test as MJX's).
 
     Args:
       robot: loaded with the terrain's stone count.
@@ -358,4 +352,4 @@ def verify_mujoco(robot: Robot, config: verify_lib.VerifyConfig,
     tr = rollout_mujoco(robot, config.rollout, params, plan, qpos=d.qpos.copy(),
                         qvel=d.qvel.copy(), plant=plant, key=key, terrain=terrain, model=m,
                         driver=driver)
-    return plan_outcome(config, terrain, tr)
+    return verify_lib.plan_outcome(config, terrain, tr)

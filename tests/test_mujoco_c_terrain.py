@@ -98,7 +98,8 @@ def test_terrain_model_refuses_a_scene_without_its_stones_or_a_batch(go2, stones
 def test_rollout_on_stones_in_c(stones, terrain):
     """A short C rollout on the stones (trot, nominal plant): stepping onto the next stones
     of the straight plan succeeds, every foot lands on its target stone's top (not on a
-    floor at z = 0, nor 20 cm down), no collision."""
+    floor at z = 0, nor 20 cm down), no collision; the settle records hold the feet standing
+    there at every goal check, which is not the goal."""
     cfg = verify_lib.default_verify_config("trot")
     params = ctrl.default_params(stones)
     plan = terrain_lib.straight_plan(terrain)[:1]                    # one transition
@@ -110,14 +111,17 @@ def test_rollout_on_stones_in_c(stones, terrain):
     tops = np.asarray(terrain.centers)[plan[0], 2]
     np.testing.assert_allclose(np.asarray(tr.achieved)[0, :, 2], tops, atol=0.005)
     assert float(tr.contact_error.max()) < 0.03
+    assert tr.settle_feet.shape == (cfg.goal_checks, 4, 3) and bool(tr.settle_ok.all())
+    np.testing.assert_allclose(np.asarray(tr.settle_feet), np.asarray(tr.achieved)[[0] * 3],
+                               atol=0.01)
     assert not bool(v.on_goal) and not bool(v.success)               # the goal is 4 columns on
 
 
 @pytest.mark.slow
 def test_stone_plan_agrees_with_mjx(stones, terrain):
     """The straight reference plan, nominal plant, trot: MJX's ``verify_one`` and
-    ``verify_mujoco`` both accept it, every transition's success is the same, contact errors
-    agree within 0.5 cm; ``plan_outcome`` on the MJX records is ``verify_one``'s verdict."""
+    ``verify_mujoco`` both accept it, every transition's success and every goal check is the
+    same, contact errors and the feet at the goal checks agree within 0.5 cm."""
     cfg = verify_lib.default_verify_config("trot")
     params = ctrl.default_params(stones)
     plant = plant_lib.nominal(stones)
@@ -127,15 +131,17 @@ def test_stone_plan_agrees_with_mjx(stones, terrain):
                                                 plant=plant))(jnp.asarray(plan))
     c = mujoco_c.verify_mujoco(stones, cfg, params, terrain, plan, plant=plant)
     assert bool(v.success), "MJX no longer accepts the reference plan: pick another"
-    assert bool(c.success) == bool(v.success)
-    np.testing.assert_array_equal(np.asarray(c.transitions.success),
-                                  np.asarray(v.transitions.success))
+    assert bool(c.success) == bool(v.success) and bool(c.on_goal) == bool(v.on_goal)
+    for field in ("success", "collision", "fallen"):
+        np.testing.assert_array_equal(np.asarray(getattr(c.transitions, field)),
+                                      np.asarray(getattr(v.transitions, field)), err_msg=field)
+    np.testing.assert_array_equal(np.asarray(c.transitions.settle_ok),
+                                  np.asarray(v.transitions.settle_ok))
     diff = np.abs(np.asarray(c.transitions.contact_error)
                   - np.asarray(v.transitions.contact_error))
+    settle = np.abs(np.asarray(c.transitions.settle_feet)
+                    - np.asarray(v.transitions.settle_feet)).max()
     print(f"\nMuJoCo C vs MJX on stones: contact error difference max {100 * diff.max():.3f} "
-          f"cm, mean {100 * diff.mean():.3f} cm")
+          f"cm, mean {100 * diff.mean():.3f} cm; feet at the goal checks {100 * settle:.3f} cm")
     assert diff.max() <= 0.005
-    po = mujoco_c.plan_outcome(cfg, terrain, v.transitions)
-    for field in ("success", "landed", "on_goal", "contact_error"):
-        np.testing.assert_allclose(np.asarray(getattr(po, field)),
-                                   np.asarray(getattr(v, field)), rtol=1e-6, err_msg=field)
+    assert settle <= 0.005
