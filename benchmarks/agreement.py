@@ -376,6 +376,8 @@ def main(argv=None) -> None:
     for path in args.stone_plans:
         if "stones" in args.settings and not Path(path).is_file():
             p.error(f"--stone-plans: no file {path}")
+    if args.state and (Path(args.state).is_dir() or not Path(args.state).parent.is_dir()):
+        p.error(f"--state {args.state}: not a file in an existing directory")
     state = State(args.state)
     commits = sorted(set(state.get("commits") or []) | {common.commit()})
     state.put("commits", commits)
