@@ -10,7 +10,7 @@ returns leg torques, so the same code drives MJX (``rollout``), MuJoCo C or a ro
     cs = controller.init(cfg, params, robot_state, plan)          # plan: [T, 4, 3]
     for _ in range(n):
         cs, tau = controller.step(cfg, params, cs, robot_state)    # tau: [4, 3]
-        ... apply tau for one physics step, read robot_state ...
+        ... apply tau for one physics step, measure robot_state ...
 
 ``step`` re-solves the MPC every ``replan_steps`` physics steps (``lax.cond``); batched code
 (``rollout``) calls ``replan`` and ``torques`` directly on a fixed schedule instead, so that a
@@ -34,6 +34,7 @@ import numpy as np
 from flax import struct
 
 from mjxplan import gait as gait_lib
+from mjxplan import estimator as estimator_lib
 from mjxplan import geometry
 from mjxplan import measurement
 from mjxplan import mpc
@@ -60,6 +61,7 @@ class ControllerConfig:
         mid-flight (m). The base's own rise gives ground clearance; retracting the legs
         swaps angular momentum with the trunk and pitches it.
       observer: the online estimate of unmodelled joint losses (``observer``).
+      estimator: the base-state filter between measurement and control (``estimator``).
     """
 
     gait: Gait
@@ -71,6 +73,7 @@ class ControllerConfig:
     record_lag: float = 0.03
     flight_retraction: float = 0.0
     observer: observer_lib.ObserverConfig = observer_lib.ObserverConfig()
+    estimator: estimator_lib.EstimatorConfig = estimator_lib.EstimatorConfig()
 
     def __post_init__(self):
         period_steps = self.gait.period / self.physics_dt
@@ -173,6 +176,7 @@ class ControllerState:
       num_transitions: [] int, the transitions of the plan that are executed (<= T); the
         settle phase starts after them and later footholds are ignored.
       observer: the joint-loss estimator's state.
+      estimate: the base-state filter's estimate after the latest measurement.
     """
 
     step: jax.Array
@@ -184,6 +188,7 @@ class ControllerState:
     info: mpc.SolveInfo
     num_transitions: jax.Array
     observer: observer_lib.LossObserver
+    estimate: estimator_lib.BaseEstimate
 
 
 def contact_points(params: ControllerParams, rs: RobotState) -> jax.Array:
@@ -208,7 +213,7 @@ def init(config: ControllerConfig, params: ControllerParams, rs: RobotState,
                            info=zero_info, num_transitions=jnp.asarray(
                                plan.shape[0] if num_transitions is None else num_transitions,
                                jnp.int32),
-                           observer=observer_lib.init(rs))
+                           observer=observer_lib.init(rs), estimate=estimator_lib.init(rs))
 
 
 def _pose_of(footholds: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -398,9 +403,31 @@ def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerSt
                       observer=observer_lib.record_torque(obs, tau)), tau
 
 
+def estimate(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
+             rs: RobotState) -> tuple[ControllerState, RobotState]:
+    """Filters the measurement ``rs`` taken after the physics step ``torques`` just commanded
+    (``estimator``): predicts the base over that step from the MPC forces on the legs that
+    stood and touch, corrects with ``rs``. Returns the controller state with the new estimate
+    and the view the controller acts on (``rs`` with the estimated base). Call it once per
+    measurement, between ``torques`` and the next ``replan`` / ``torques``; ``init`` takes the
+    first measurement as it is."""
+    phase = gait_lib.foot_phase(config.gait, (cs.step - 1) * config.physics_dt,
+                                cs.num_transitions)
+    pushing = phase.in_stance & rs.foot_contact
+    lin_acc, ang_acc = estimator_lib.expected_acceleration(
+        rs, cs.forces[0], pushing, contact_points(params, rs), params.mpc.mass,
+        params.mpc.inertia)
+    est, view = estimator_lib.update(config.estimator, cs.estimate, rs, lin_acc, ang_acc,
+                                     config.physics_dt)
+    return cs.replace(estimate=est), view
+
+
 def step(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
          rs: RobotState) -> tuple[ControllerState, jax.Array]:
-    """One physics step of control: re-plan when due, then torques [4, 3]."""
+    """One physics step of control on the measurement ``rs``: filter it (not the first, which
+    ``init`` took), re-plan when due, then torques [4, 3]."""
+    cs, rs = jax.lax.cond(cs.step > 0, lambda c: estimate(config, params, c, rs),
+                          lambda c: (c, rs), cs)
     due = cs.step % config.replan_steps == 0
     cs = jax.lax.cond(due, lambda c: replan(config, params, c, rs), lambda c: c, cs)
     return torques(config, params, cs, rs)

@@ -54,6 +54,28 @@ def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
                       aw * bz + ax * by - ay * bx + az * bw])
 
 
+def rotvec_to_quat(v: jax.Array) -> jax.Array:
+    """[4] unit quaternion of the rotation by ``|v|`` about ``v`` [3] (the exponential map)."""
+    angle = jnp.linalg.norm(v)
+    axis = v / jnp.maximum(angle, 1e-12)
+    return jnp.concatenate([jnp.cos(0.5 * angle)[None], jnp.sin(0.5 * angle) * axis])
+
+
+def quat_to_rotvec(quat: jax.Array) -> jax.Array:
+    """[3] rotation vector (axis times angle, angle in [0, pi]) of a unit quaternion [4]: the
+    inverse of ``rotvec_to_quat``."""
+    q = canonical_quat(quat)
+    s = jnp.linalg.norm(q[1:])
+    angle = 2.0 * jnp.arctan2(s, q[0])
+    # angle / s -> 2 as s -> 0 (small rotations), without dividing by zero.
+    return jnp.where(s > 1e-7, angle / jnp.maximum(s, 1e-12), 2.0) * q[1:]
+
+
+def quat_conj(quat: jax.Array) -> jax.Array:
+    """[4] the inverse rotation of a unit quaternion [4]."""
+    return quat * jnp.array([1.0, -1.0, -1.0, -1.0])
+
+
 def yaw_quat(yaw: jax.Array) -> jax.Array:
     """[4] quaternion of a rotation by ``yaw`` [] about z."""
     return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])

@@ -46,6 +46,16 @@ class ModelTerms:
     bias: jax.Array
 
 
+def lagged(held: ModelTerms, new: ModelTerms) -> ModelTerms:
+    """The terms a step reads (see the timing note above): the dynamics (mass matrix, bias)
+    ``held`` from the previous measurement, the kinematics (centre of mass, base rotation)
+    ``new`` of this one. Kinematics from the previous measurement would put that
+    measurement's noise beside this one's: the COM 5 mm off the base at random on a
+    randomized plant (measured: 40 % of jump transitions fail with position noise alone, 94 %
+    succeed with no noise)."""
+    return held.replace(com=new.com, base_rot=new.base_rot)
+
+
 def controller_dofs(robot: Robot) -> np.ndarray:
     """[18] dof indices in the order ``RobotState`` documents (base linear, angular, legs)."""
     base = np.arange(robot.ids.qvel_base, robot.ids.qvel_base + 6)

@@ -140,7 +140,8 @@ class Driver:
 
     ``control`` is one physics step of the controller (re-planning when due, as
     ``rollout.rollout`` does at the start of each re-plan interval) and the plant's motors, with
-    what the records and the fall test (``rollout.is_fallen``) read of the true state; ``view``
+    what the records and the fall test (``rollout.is_fallen``) read of the true state;
+    ``estimate`` the controller's filter of each new measurement; ``view``
     the controller's view of a measurement; ``sense`` the plant's noise; ``contact_points`` the
     feet's contact points.
     """
@@ -169,6 +170,7 @@ class Driver:
             return cs, buffer, (k, phase.foothold, phase.in_stance, pts, fallen, applied)
 
         self.control = jax.jit(control)
+        self.estimate = jax.jit(functools.partial(ctrl.estimate, cc))
         self.view = jax.jit(functools.partial(measurement.robot_state, robot))
         self.sense = jax.jit(lambda plant, k, q, v: plant_lib.sense(plant, k, q, v, robot))
         self.contact_points = jax.jit(ctrl.contact_points)
@@ -231,7 +233,8 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
         q, v = (np.asarray(x, np.float64) for x in driver.sense(plant, k, f32(d.qpos),
                                                                 f32(d.qvel)))
         new = measurement.model_terms_mujoco(robot, q, v, scratch)
-        return driver.view(f32(q), f32(v), contact, new if terms is None else terms), new
+        view = new if terms is None else measurement.lagged(terms, new)
+        return driver.view(f32(q), f32(v), contact, view), new
 
     plan = np.asarray(plan, np.float32)
     n_tr = plan.shape[0]
@@ -274,6 +277,7 @@ def rollout_mujoco(robot: Robot, config: RolloutConfig, params: ctrl.ControllerP
             flags[0, c] |= any(con.dist < 0 and (con.geom1 in body or con.geom2 in body)
                                for con in d.contact[:d.ncon])
             rs, terms = measure(jax.random.fold_in(key, k), terms)
+            cs, rs = driver.estimate(params, cs, rs)
         if flags[2, c]:
             break
         true = driver.view(f32(d.qpos), f32(d.qvel), rs.foot_contact, terms)

@@ -309,11 +309,7 @@ def sense(plant: Plant, key: jax.Array, qpos: jax.Array, qvel: jax.Array, robot:
     kp, kq, kv, kw, kl, kj = jax.random.split(key, 6)
     b, v = ids.qpos_base, ids.qvel_base
     pos = qpos[b:b + 3] + n.position * jax.random.normal(kp, (3,))
-    rot = n.orientation * jax.random.normal(kq, (3,))
-    angle = jnp.linalg.norm(rot)
-    half = 0.5 * angle
-    axis = rot / jnp.maximum(angle, 1e-12)
-    dq_rot = jnp.concatenate([jnp.cos(half)[None], jnp.sin(half) * axis])
+    dq_rot = geometry.rotvec_to_quat(n.orientation * jax.random.normal(kq, (3,)))
     quat = geometry.quat_mul(qpos[b + 3:b + 7], dq_rot)
     joints = qpos[ids.joint_qpos] + n.joint_pos * jax.random.normal(kj, (4, 3))
     qpos = qpos.at[b:b + 3].set(pos).at[b + 3:b + 7].set(quat).at[ids.joint_qpos].set(joints)

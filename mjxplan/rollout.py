@@ -286,7 +286,8 @@ def _measure(robot: Robot, plant: plant_lib.Plant, d: mjx.Data, key: jax.Array,
         return measurement.robot_state(robot, d.qpos, d.qvel, contact, held), held
     qpos, qvel = plant_lib.sense(plant, key, d.qpos, d.qvel, robot)
     new = measurement.model_terms(robot, qpos, qvel)
-    return measurement.robot_state(robot, qpos, qvel, contact, new if terms is None else terms), new
+    view = new if terms is None else measurement.lagged(terms, new)
+    return measurement.robot_state(robot, qpos, qvel, contact, view), new
 
 
 def rollout(robot: Robot, config: RolloutConfig, params: ctrl.ControllerParams,
@@ -366,6 +367,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         d_next = jax.tree.map(lambda a, b: jnp.where(ok, a, b), d_next, carry.d)
         sensed, terms = _measure(robot, plant, d_next, jax.random.fold_in(carry.key, carry.cs.step),
                                  carry.terms)
+        cs, sensed = ctrl.estimate(cc, params, cs, sensed)
         # Contact records: foothold n of foot j is "achieved" lag steps after touch-down, and
         # "lifted" at the last step it is stood on.
         step_idx = carry.cs.step

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from mjxplan import controller as ctrl
+from mjxplan import estimator
 from mjxplan import gait as gait_lib
 from mjxplan import mpc
 from mjxplan import mujoco_c
@@ -139,7 +140,10 @@ def test_admm_matches_a_long_fista_solve(standing):
 
 @pytest.fixture(scope="module")
 def jump_setup(go2):
-    config = rollout.default_rollout_config("jump")
+    # The ideal plant's sensors are exact: the base-state filter is told so (off), which makes
+    # this today's controller (the filter's own tests: tests/test_estimator.py).
+    config = rollout.default_rollout_config(
+        "jump", estimator=estimator.EstimatorConfig(enabled=False))
     params = ctrl.default_params(go2)
     feet = np.asarray(rollout.start_feet(go2, params))
     # From plain user code: jit(vmap(rollout)) over plans.
@@ -207,7 +211,8 @@ IDEAL_RUN = Path(__file__).parent / "data" / "ideal_jump_trajectory.npz"
 def test_ideal_plant_reproduces_the_stored_trajectory(mixed_batch):
     """The feasible plan's base and feet, cycle by cycle, within 1e-4 m of the run stored
     (``tests/data/ideal_jump_trajectory.npz``) before the plant became separate from the
-    controller's model: the ideal plant is today's robot."""
+    controller's model: the ideal plant is today's robot (with the controller's base filter
+    off, as for exact sensors)."""
     plans, tr = mixed_batch
     ref = np.load(IDEAL_RUN, allow_pickle=False)
     np.testing.assert_allclose(np.asarray(plans[0]), ref["plan"], atol=1e-6)
