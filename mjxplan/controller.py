@@ -350,7 +350,11 @@ def mpc_problem(config: ControllerConfig, params: ControllerParams, cs: Controll
     feet = jnp.where(same[..., None], measured[None], planned)
     x_ref = reference(config, params, cs.footholds, t_knots, euler[2], n_tr)
     weight = _touchdown_weight(config, t_knots[1:], n_tr)
-    return mpc.MPCProblem(x0=x0, contact=contact, feet=feet, x_ref=x_ref, knot_weight=weight)
+    # What the forces missed while feet pushed, expected again on the knots in contact.
+    offset = contact.max(axis=-1)[:, None] * jnp.concatenate(
+        [cs.estimate.angular_disturbance, cs.estimate.disturbance])
+    return mpc.MPCProblem(x0=x0, contact=contact, feet=feet, x_ref=x_ref, knot_weight=weight,
+                          accel_offset=offset)
 
 
 def replan(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
@@ -418,7 +422,7 @@ def estimate(config: ControllerConfig, params: ControllerParams, cs: ControllerS
         rs, cs.forces[0], pushing, contact_points(params, rs), params.mpc.mass,
         params.mpc.inertia)
     est, view = estimator_lib.update(config.estimator, cs.estimate, rs, lin_acc, ang_acc,
-                                     config.physics_dt)
+                                     config.physics_dt, pushing.any())
     return cs.replace(estimate=est), view
 
 

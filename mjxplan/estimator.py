@@ -16,6 +16,16 @@ gain is the steady-state Kalman gain for the sensor noise it is told to expect a
 uncertainty of the predicted acceleration (``EstimatorConfig``), computed once per config.
 Orientation errors are rotation vectors in world axes.
 
+While feet push, the linear filter also estimates the acceleration the MPC's forces miss (a
+third state per axis, a slow random walk): joint losses the controller does not know yet (the
+first push-off of a plan comes before the joint-loss estimator has seen a leg swing), a heavier
+robot, motors that fall short; the angular filter does the same for the angular acceleration
+if asked (``angular_drift``; off by default, see there). The MPC adds them to its model on the
+knots in contact (``mpc.MPCProblem.accel_offset``), so its forces make up for them. In flight
+they are held. Measured on the CPU (32 random 10-transition jump plans): the nominal plant
+91.3 % -> 100 %, randomized plants 94.1 % -> 94.4 % (drift 3 m/s^2 per sqrt(s); 10: 91.6 %,
+100: 44 %, the estimate's noise).
+
 The filter is told the sensors' noise as a robot's designer knows it from the data sheet; it
 never reads a plant (the plant's noise may differ, or be zero). With zero sensor noise the gain
 is the identity and the estimate is the measurement.
@@ -53,6 +63,14 @@ class EstimatorConfig:
       linacc_uncertainty: sigma of the predicted linear acceleration's error (m/s^2): larger
         trusts the velocity measurement more (less lag, more noise).
       angacc_uncertainty: the same for the angular acceleration (rad/s^2).
+      disturbance_drift: how fast the linear acceleration the forces miss may change (a random
+        walk, m/s^2 per sqrt(s)); 0: no such estimate (``BaseEstimate.disturbance`` stays 0).
+      max_disturbance: bound of that estimate, per axis (m/s^2).
+      angular_drift: the same for the angular acceleration the forces miss (rad/s^2 per
+        sqrt(s)); 0: none. Off by default: measured on the CPU (32 random 10-transition jump
+        plans), 3 lowers randomized plants from 94.4 % to 91.3 % and the nominal plant from
+        100 % to 99.7 %; 30 and 300 do not stop the first-jump roll it was meant for.
+      max_angular_disturbance: its bound, per axis (rad/s^2).
     """
 
     enabled: bool = True
@@ -62,6 +80,10 @@ class EstimatorConfig:
     angvel_noise: float = 0.03
     linacc_uncertainty: float = 10.0
     angacc_uncertainty: float = 30.0
+    disturbance_drift: float = 3.0
+    max_disturbance: float = 5.0
+    angular_drift: float = 0.0
+    max_angular_disturbance: float = 20.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -71,21 +93,29 @@ class EstimatorConfig:
 
 
 @functools.lru_cache(maxsize=None)
-def steady_gain(measure_noise: tuple[float, float], acc_uncertainty: float,
-                dt: float) -> np.ndarray:
-    """[2, 2] steady-state Kalman gain of a double integrator (value, rate) with both states
-    measured (noise sigmas ``measure_noise``) and the acceleration known up to white noise of
-    sigma ``acc_uncertainty``, at sample time ``dt``. The identity where the sensors are exact."""
-    f = np.array([[1.0, dt], [0.0, 1.0]])
-    g = np.array([[0.5 * dt * dt], [dt]])
+def steady_gain(measure_noise: tuple[float, float], acc_uncertainty: float, dt: float,
+                drift: float = 0.0) -> np.ndarray:
+    """Steady-state Kalman gain of a double integrator (value, rate) with both states measured
+    (noise sigmas ``measure_noise``) and the acceleration known up to white noise of sigma
+    ``acc_uncertainty``, at sample time ``dt``: [2, 2]. With ``drift`` > 0 the state also has
+    an unknown acceleration offset, a random walk of that rate: [3, 2] (value, rate, offset).
+    Exact sensors (both sigmas 0): the identity (the offset row 0)."""
+    n = 3 if drift > 0 else 2
+    f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])[:n, :n]
+    g = np.array([[0.5 * dt * dt], [dt], [0.0]])[:n]
     q = acc_uncertainty ** 2 * (g @ g.T)
+    if n == 3:
+        q[2, 2] = drift ** 2 * dt
+    h = np.eye(n)[:2]
+    if max(measure_noise) == 0:
+        return np.eye(n)[:, :2]            # exact sensors: the measurement, no offset learnt
     r = np.diag(np.square(measure_noise))
-    p = r + q
-    gain = np.eye(2)
+    p = np.eye(n)
+    gain = np.zeros((n, 2))
     for _ in range(100_000):
         p_prior = f @ p @ f.T + q
-        gain_new = p_prior @ np.linalg.pinv(p_prior + r)
-        p = (np.eye(2) - gain_new) @ p_prior
+        gain_new = p_prior @ h.T @ np.linalg.pinv(h @ p_prior @ h.T + r)
+        p = (np.eye(n) - gain_new @ h) @ p_prior
         if np.max(np.abs(gain_new - gain)) < 1e-12:
             break
         gain = gain_new
@@ -101,17 +131,24 @@ class BaseEstimate:
       quat: [4] base orientation.
       linvel: [3] base linear velocity, world.
       angvel: [3] base angular velocity, world axes.
+      disturbance: [3] the linear acceleration the forces miss while feet push (world): what
+        the MPC's forces on the MPC's body did not do, learnt while feet push (frozen in
+        flight).
+      angular_disturbance: [3] the same for the angular acceleration (world).
     """
 
     pos: jax.Array
     quat: jax.Array
     linvel: jax.Array
     angvel: jax.Array
+    disturbance: jax.Array
+    angular_disturbance: jax.Array
 
 
 def init(rs: RobotState) -> BaseEstimate:
-    """The first estimate: the first measurement."""
-    return BaseEstimate(pos=rs.pos, quat=rs.quat, linvel=rs.linvel, angvel=rs.angvel)
+    """The first estimate: the first measurement, no disturbance."""
+    return BaseEstimate(pos=rs.pos, quat=rs.quat, linvel=rs.linvel, angvel=rs.angvel,
+                        disturbance=jnp.zeros(3), angular_disturbance=jnp.zeros(3))
 
 
 def expected_acceleration(rs: RobotState, forces: jax.Array, pushing: jax.Array,
@@ -129,9 +166,11 @@ def expected_acceleration(rs: RobotState, forces: jax.Array, pushing: jax.Array,
 
 
 def update(config: EstimatorConfig, est: BaseEstimate, rs: RobotState, lin_acc: jax.Array,
-           ang_acc: jax.Array, dt: float) -> tuple[BaseEstimate, RobotState]:
+           ang_acc: jax.Array, dt: float, pushing: jax.Array | bool = False
+           ) -> tuple[BaseEstimate, RobotState]:
     """One filter step: predict ``est`` over ``dt`` with accelerations ``lin_acc``, ``ang_acc``
-    [3] (world), correct with the measurement ``rs``.
+    [3] (world), plus the disturbance estimate where ``pushing`` [] (some foot pushes), and
+    correct with the measurement ``rs`` (the disturbance too, only while pushing).
 
     Returns:
       (the new estimate, ``rs`` with its base pose and velocities replaced by it; its centre of
@@ -139,28 +178,46 @@ def update(config: EstimatorConfig, est: BaseEstimate, rs: RobotState, lin_acc: 
     """
     if not config.enabled:
         return init(rs), rs
-    k_lin = steady_gain((config.position_noise, config.linvel_noise),
-                        config.linacc_uncertainty, dt)
-    k_ang = steady_gain((config.orientation_noise, config.angvel_noise),
-                        config.angacc_uncertainty, dt)
-    # Predict.
-    pos = est.pos + est.linvel * dt + 0.5 * lin_acc * dt * dt
-    linvel = est.linvel + lin_acc * dt
-    turn = est.angvel * dt + 0.5 * ang_acc * dt * dt
-    quat = geometry.quat_mul(geometry.rotvec_to_quat(turn), est.quat)
-    angvel = est.angvel + ang_acc * dt
-    # Correct.
-    e_pos, e_vel = rs.pos - pos, rs.linvel - linvel
-    e_rot = geometry.quat_to_rotvec(geometry.quat_mul(rs.quat, geometry.quat_conj(quat)))
-    e_rate = rs.angvel - angvel
-    pos = pos + k_lin[0, 0] * e_pos + k_lin[0, 1] * e_vel
-    linvel = linvel + k_lin[1, 0] * e_pos + k_lin[1, 1] * e_vel
-    quat = geometry.quat_mul(geometry.rotvec_to_quat(k_ang[0, 0] * e_rot + k_ang[0, 1] * e_rate),
-                             quat)
-    quat = quat / jnp.linalg.norm(quat)
-    angvel = angvel + k_ang[1, 0] * e_rot + k_ang[1, 1] * e_rate
-    new = BaseEstimate(pos=pos, quat=quat, linvel=linvel, angvel=angvel)
+    pos, linvel, disturbance = _double_integrator(
+        est.pos, est.linvel, est.disturbance, lambda p: rs.pos - p, rs.linvel, lin_acc, pushing,
+        (config.position_noise, config.linvel_noise), config.linacc_uncertainty,
+        config.disturbance_drift, config.max_disturbance, dt)
+    # Orientation: the same filter in the tangent space at the prediction (world axes).
+    rot_err = lambda q: geometry.quat_to_rotvec(geometry.quat_mul(rs.quat,  # noqa: E731
+                                                                  geometry.quat_conj(q)))
+    rotation, angvel, angular = _double_integrator(
+        est.quat, est.angvel, est.angular_disturbance, rot_err, rs.angvel, ang_acc, pushing,
+        (config.orientation_noise, config.angvel_noise), config.angacc_uncertainty,
+        config.angular_drift, config.max_angular_disturbance, dt, rotation=True)
+    quat = rotation / jnp.linalg.norm(rotation)
+    new = BaseEstimate(pos=pos, quat=quat, linvel=linvel, angvel=angvel, disturbance=disturbance,
+                       angular_disturbance=angular)
     # The COM sits where it sat relative to the base (it depends on the joints only).
     rot_meas, rot = geometry.quat_to_mat(rs.quat), geometry.quat_to_mat(quat)
     com = pos + rot @ (rot_meas.T @ (rs.com - rs.pos))
     return new, rs.replace(pos=pos, quat=quat, linvel=linvel, angvel=angvel, com=com)
+
+
+def _double_integrator(value, rate, offset, innovation, rate_meas, acc, pushing, noise,
+                       acc_uncertainty, drift, max_offset, dt, rotation=False):
+    """One step of the per-axis filter of (value, rate, offset): predict with ``acc`` (+ the
+    offset while ``pushing``), correct with ``innovation(predicted value)`` [3] and the
+    measured rate ``rate_meas`` [3]. ``value`` is a position [3] or, with ``rotation``, a
+    quaternion [4] (its prediction turns by the rate, its correction by a rotation vector)."""
+    gain = steady_gain(noise, acc_uncertainty, dt)
+    if drift > 0:
+        gain = jnp.where(pushing, steady_gain(noise, acc_uncertainty, dt, drift),
+                         jnp.concatenate([gain, jnp.zeros((1, 2))]))
+        acc = acc + jnp.where(pushing, offset, 0.0)
+    move = rate * dt + 0.5 * acc * dt * dt
+    value = (geometry.quat_mul(geometry.rotvec_to_quat(move), value) if rotation
+             else value + move)
+    rate = rate + acc * dt
+    e_value, e_rate = innovation(value), rate_meas - rate
+    step = gain[0, 0] * e_value + gain[0, 1] * e_rate
+    value = geometry.quat_mul(geometry.rotvec_to_quat(step), value) if rotation else value + step
+    rate = rate + gain[1, 0] * e_value + gain[1, 1] * e_rate
+    if drift > 0:
+        offset = jnp.clip(offset + gain[2, 0] * e_value + gain[2, 1] * e_rate, -max_offset,
+                          max_offset)
+    return value, rate, offset

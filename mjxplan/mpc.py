@@ -5,12 +5,14 @@ mass; the decision variables are the four feet's ground-reaction forces at ``N``
 length ``dt``; the footholds (lever arms) and the contact flags are fixed by the plan. With
 semi-implicit Euler per knot ``k``
 
-    v[k+1] = v[k] + dt (sum_j c[k,j] f[k,j] / m + g)         p[k+1] = p[k] + dt v[k+1]
-    w[k+1] = w[k] + dt I_w^-1 sum_j c[k,j] (r[k,j] - pbar[k]) x f[k,j]
+    v[k+1] = v[k] + dt (sum_j c[k,j] f[k,j] / m + g + a[k])  p[k+1] = p[k] + dt v[k+1]
+    w[k+1] = w[k] + dt (I_w^-1 sum_j c[k,j] (r[k,j] - pbar[k]) x f[k,j] + alpha[k])
     theta[k+1] = theta[k] + dt Rz(yaw)^T w[k+1]               (small roll and pitch)
 
 where ``pbar`` is the reference path shifted to start at the measured COM (the moment arms are
-linearised about the measured COM): ``x[k+1] = A x[k] + B[k] u[k] + d``. The cost is
+linearised about the measured COM) and ``alpha``, ``a`` acceleration offsets given with the
+problem (the controller's estimate of what its forces miss): ``x[k+1] = A x[k] + B[k] u[k] + d[k]``.
+The cost is
 
     1/2 sum_k weight[k] |x[k] - x_ref[k]|^2_Q + 1/2 w_force sum_kj |f[k,j] - f_ref[k,j]|^2
 
@@ -105,6 +107,9 @@ class MPCProblem:
       feet: [N, 4, 3] world position of each foot's contact point at each knot.
       x_ref: [N + 1, 12] reference state at knots 0..N (knot 0 = now).
       knot_weight: [N] multiplier of the state cost at knots 1..N.
+      accel_offset: [N, 6] angular and linear acceleration the model adds at each knot to the
+        forces' and gravity's (world; the controller's estimate of what its forces miss, on
+        knots in contact).
     """
 
     x0: jax.Array
@@ -112,6 +117,7 @@ class MPCProblem:
     feet: jax.Array
     x_ref: jax.Array
     knot_weight: jax.Array
+    accel_offset: jax.Array
 
 
 @struct.dataclass
@@ -150,9 +156,10 @@ def predict(problem: MPCProblem, params: MPCParams, config: MPCConfig,
     p_lin = problem.x_ref[:-1, 3:6] - problem.x_ref[0, 3:6] + x0[3:6]       # [N, 3]
     lever = problem.feet - p_lin[:, None, :]                                 # [N, 4, 3]
     f = forces * problem.contact[..., None]
-    lin_acc = f.sum(axis=1) / params.mass + jnp.array([0.0, 0.0, -GRAVITY])  # [N, 3]
+    lin_acc = (f.sum(axis=1) / params.mass + jnp.array([0.0, 0.0, -GRAVITY])
+               + problem.accel_offset[:, 3:])                                # [N, 3]
     torque = jnp.cross(lever, f).sum(axis=1)                                 # [N, 3]
-    ang_acc = torque @ inv_inertia.T
+    ang_acc = torque @ inv_inertia.T + problem.accel_offset[:, :3]
     omega = x0[6:9] + dt * jnp.cumsum(ang_acc, axis=0)                        # knots 1..N
     vel = x0[9:12] + dt * jnp.cumsum(lin_acc, axis=0)
     theta = x0[0:3] + dt * jnp.cumsum(omega @ rz, axis=0)                    # Rz^T w per knot
@@ -179,8 +186,10 @@ def gravity_sharing_forces(contact: jax.Array, mass: jax.Array,
 
 
 def reference_forces(problem: MPCProblem, params: MPCParams, config: MPCConfig) -> jax.Array:
-    """[N, 4, 3] the forces that produce the reference COM acceleration, shared by the feet."""
-    accel = (problem.x_ref[1:, 9:12] - problem.x_ref[:-1, 9:12]) / config.dt
+    """[N, 4, 3] the forces that produce the reference COM acceleration (beside the model's
+    ``accel_offset``), shared by the feet."""
+    accel = ((problem.x_ref[1:, 9:12] - problem.x_ref[:-1, 9:12]) / config.dt
+             - problem.accel_offset[:, 3:])
     return gravity_sharing_forces(problem.contact, params.mass, accel)
 
 
@@ -236,10 +245,11 @@ def cone_violation(forces: jax.Array, contact: jax.Array, mu: jax.Array,
 
 def linear_dynamics(problem: MPCProblem, params: MPCParams,
                     config: MPCConfig) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The per-knot affine dynamics ``x[k+1] = A x[k] + B[k] u[k] + d`` (``u`` = forces [12]).
+    """The per-knot affine dynamics ``x[k+1] = A x[k] + B[k] u[k] + d[k]`` (``u`` = forces
+    [12]).
 
     Returns:
-      A [12, 12], B [N, 12, 12], d [12]; the same model as ``predict``.
+      A [12, 12], B [N, 12, 12], d [N, 12]; the same model as ``predict``.
     """
     dt = config.dt
     rz = geometry.rot_z_mpc(problem.x0[2])
@@ -254,8 +264,10 @@ def linear_dynamics(problem: MPCProblem, params: MPCParams,
     eye, zero = jnp.eye(3), jnp.zeros((3, 3))
     a = jnp.block([[eye, zero, dt * rz.T, zero], [zero, eye, zero, dt * eye],
                    [zero, zero, eye, zero], [zero, zero, zero, eye]])
-    g = jnp.array([0.0, 0.0, -GRAVITY])
-    d = jnp.concatenate([jnp.zeros(3), dt**2 * g, jnp.zeros(3), dt * g])
+    acc = jnp.array([0.0, 0.0, -GRAVITY]) + problem.accel_offset[:, 3:]     # [N, 3]
+    alpha = problem.accel_offset[:, :3]
+    d = jnp.concatenate([dt**2 * alpha @ rz, dt**2 * acc, dt * alpha, dt * acc],
+                        axis=-1)                                              # [N, 12]
     return a, b, d
 
 
@@ -289,20 +301,20 @@ def _solve_admm(problem: MPCProblem, params: MPCParams, config: MPCConfig,
         lin_u = -params.w_force * u_ref - config.rho * (z - y)              # [N, 12]
 
         def backward(s_hat, k_inputs):
-            b_k, p_next, qux, quu_inv, lin_k, q_k, xr_k = k_inputs
-            h = p_next @ d + s_hat - q_k * xr_k
+            b_k, p_next, qux, quu_inv, lin_k, q_k, xr_k, d_k = k_inputs
+            h = p_next @ d_k + s_hat - q_k * xr_k
             kff = -quu_inv @ (lin_k + b_k.T @ h)
             return a.T @ h + qux.T @ kff, kff
 
         _, kffs = jax.lax.scan(backward, jnp.zeros(12),
-                               (b, p_seq, qux_seq, quu_invs, lin_u, q, x_ref), reverse=True)
+                               (b, p_seq, qux_seq, quu_invs, lin_u, q, x_ref, d), reverse=True)
 
         def forward(x, k_inputs):
-            b_k, gain, kff = k_inputs
+            b_k, gain, kff, d_k = k_inputs
             u = gain @ x + kff
-            return a @ x + b_k @ u + d, u
+            return a @ x + b_k @ u + d_k, u
 
-        _, u = jax.lax.scan(forward, problem.x0, (b, gains, kffs))
+        _, u = jax.lax.scan(forward, problem.x0, (b, gains, kffs, d))
         return u
 
     proj = lambda f: project_forces(f.reshape(n, 4, 3), contact, params.mu,  # noqa: E731

@@ -101,8 +101,11 @@ def test_standing_solve_carries_the_weight_inside_the_cone(go2, standing):
     # Put the COM exactly at its reference, so that the solve only has to hold it there.
     lift = ctrl.mpc_problem(cfg, params, cs, rs).x_ref[0, 3:6] - rs.com
     problem = ctrl.mpc_problem(cfg, params, cs, rs.replace(pos=rs.pos + lift, com=rs.com + lift))
-    # From plain user code: jit(vmap(solve)) over a batch of two problems.
-    batch = jax.tree.map(lambda x: jnp.stack([x, x]), problem)
+    # From plain user code: jit(vmap(solve)) over a batch of two problems; the second expects
+    # its forces to miss 1.5 m/s^2 of upward acceleration (mpc.MPCProblem.accel_offset).
+    short = problem.replace(accel_offset=jnp.broadcast_to(
+        jnp.array([0.0, 0.0, 0.0, 0.0, 0.0, -1.5]), problem.accel_offset.shape))
+    batch = jax.tree.map(lambda x, y: jnp.stack([x, y]), problem, short)
     solve = jax.jit(jax.vmap(lambda p: mpc.solve(p, params.mpc, cfg.mpc)))
     forces, traj, info = solve(batch)
     assert forces.shape == (2, cfg.mpc.horizon, 4, 3)
@@ -115,6 +118,8 @@ def test_standing_solve_carries_the_weight_inside_the_cone(go2, standing):
     assert np.all(np.hypot(f0[:, 0], f0[:, 1]) <= 0.5 * f0[:, 2] + 1e-3)
     assert float(info.cone_violation.max()) < 1e-3
     assert float(info.cost[0]) <= float(info.initial_cost[0]) + 1e-6
+    lifted = float(forces[1, 0, :, 2].sum())
+    assert lifted == pytest.approx(go2.mass * (mpc.GRAVITY + 1.5), rel=0.05)
 
 
 def test_admm_matches_a_long_fista_solve(standing):

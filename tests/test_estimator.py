@@ -65,9 +65,33 @@ def test_filter_has_less_noise_than_its_sensors():
     assert np.all(rms[2:] < sensors[2:]), rms           # velocities: some reduction
 
 
+def test_disturbance_is_learnt_while_pushing_and_held_in_flight():
+    """A base at rest whose forces were expected to lift it at 2 m/s^2: while feet push, the
+    filter learns that they miss 2 m/s^2; in flight it keeps that and expects nothing of it."""
+    cfg = estimator.EstimatorConfig()
+    rng = np.random.default_rng(1)
+    step = jax.jit(lambda est, rs, acc, push: estimator.update(cfg, est, rs, acc, jnp.zeros(3),
+                                                               DT, push))
+    rest = lambda: _state(jnp.asarray(rng.normal(0, cfg.position_noise, 3), jnp.float32),  # noqa
+                          jnp.array([1.0, 0, 0, 0]),
+                          jnp.asarray(rng.normal(0, cfg.linvel_noise, 3), jnp.float32),
+                          jnp.zeros(3))
+    est = estimator.init(rest())
+    lift = jnp.array([0.0, 0.0, 2.0])
+    for _ in range(500):
+        est, _ = step(est, rest(), lift, True)
+    learnt = np.asarray(est.disturbance)
+    print(f"\nlearnt disturbance {learnt.round(2)} m/s^2 (true [0, 0, -2])")
+    np.testing.assert_allclose(learnt, [0.0, 0.0, -2.0], atol=0.6)
+    for _ in range(50):
+        est, _ = step(est, rest(), jnp.zeros(3), False)
+    np.testing.assert_array_equal(np.asarray(est.disturbance), learnt)
+
+
 def test_exact_sensors_or_disabled_pass_the_measurement_through():
     exact = estimator.EstimatorConfig(position_noise=0.0, orientation_noise=0.0,
-                                      linvel_noise=0.0, angvel_noise=0.0)
+                                      linvel_noise=0.0, angvel_noise=0.0, disturbance_drift=0.0,
+                                      angular_drift=0.0)
     np.testing.assert_allclose(estimator.steady_gain((0.0, 0.0), 10.0, DT), np.eye(2), atol=1e-6)
     pos, quat, vel, w = _truth(10)
     rs = _state(jnp.asarray(pos, jnp.float32), jnp.asarray(quat, jnp.float32),
