@@ -350,9 +350,15 @@ def mpc_problem(config: ControllerConfig, params: ControllerParams, cs: Controll
     feet = jnp.where(same[..., None], measured[None], planned)
     x_ref = reference(config, params, cs.footholds, t_knots, euler[2], n_tr)
     weight = _touchdown_weight(config, t_knots[1:], n_tr)
-    # What the forces missed while feet pushed, expected again on the knots in contact.
-    offset = contact.max(axis=-1)[:, None] * jnp.concatenate(
-        [cs.estimate.angular_disturbance, cs.estimate.disturbance])
+    # What the forces missed while feet pushed, expected again on the knots in contact. Not
+    # estimated: a constant zero (XLA then compiles the solve as before the offset existed,
+    # which the ideal plant's stored run checks to 1e-4 m).
+    est = config.estimator
+    if est.enabled and (est.angular_drift > 0 or est.disturbance_drift > 0):
+        offset = contact.max(axis=-1)[:, None] * jnp.concatenate(
+            [cs.estimate.angular_disturbance, cs.estimate.disturbance])
+    else:
+        offset = jnp.zeros((n, 6))
     return mpc.MPCProblem(x0=x0, contact=contact, feet=feet, x_ref=x_ref, knot_weight=weight,
                           accel_offset=offset)
 

@@ -245,11 +245,13 @@ def cone_violation(forces: jax.Array, contact: jax.Array, mu: jax.Array,
 
 def linear_dynamics(problem: MPCProblem, params: MPCParams,
                     config: MPCConfig) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The per-knot affine dynamics ``x[k+1] = A x[k] + B[k] u[k] + d[k]`` (``u`` = forces
-    [12]).
+    """The per-knot affine dynamics ``x[k+1] = A x[k] + B[k] u[k] + d + e[k]`` (``u`` = forces
+    [12]): ``d`` gravity's, ``e`` the acceleration offset's.
 
     Returns:
-      A [12, 12], B [N, 12, 12], d [N, 12]; the same model as ``predict``.
+      A [12, 12], B [N, 12, 12], d [12], e [N, 12]; the same model as ``predict``. (Gravity
+      and offset are kept apart so that a zero offset adds exact zeros: the runs from before
+      the offset existed are reproduced bit for bit.)
     """
     dt = config.dt
     rz = geometry.rot_z_mpc(problem.x0[2])
@@ -264,11 +266,12 @@ def linear_dynamics(problem: MPCProblem, params: MPCParams,
     eye, zero = jnp.eye(3), jnp.zeros((3, 3))
     a = jnp.block([[eye, zero, dt * rz.T, zero], [zero, eye, zero, dt * eye],
                    [zero, zero, eye, zero], [zero, zero, zero, eye]])
-    acc = jnp.array([0.0, 0.0, -GRAVITY]) + problem.accel_offset[:, 3:]     # [N, 3]
-    alpha = problem.accel_offset[:, :3]
-    d = jnp.concatenate([dt**2 * alpha @ rz, dt**2 * acc, dt * alpha, dt * acc],
+    g = jnp.array([0.0, 0.0, -GRAVITY])
+    d = jnp.concatenate([jnp.zeros(3), dt**2 * g, jnp.zeros(3), dt * g])
+    alpha, acc = problem.accel_offset[:, :3], problem.accel_offset[:, 3:]
+    e = jnp.concatenate([dt**2 * alpha @ rz, dt**2 * acc, dt * alpha, dt * acc],
                         axis=-1)                                              # [N, 12]
-    return a, b, d
+    return a, b, d, e
 
 
 def _solve_admm(problem: MPCProblem, params: MPCParams, config: MPCConfig,
@@ -276,7 +279,7 @@ def _solve_admm(problem: MPCProblem, params: MPCParams, config: MPCConfig,
     """ADMM with Riccati primal steps. Returns (forces [N, 4, 3], final primal residual)."""
     n = config.horizon
     contact = problem.contact
-    a, b, d = linear_dynamics(problem, params, config)
+    a, b, d, e = linear_dynamics(problem, params, config)
     q = problem.knot_weight[:, None] * params.w_state                        # [N, 12] (knots 1..N)
     r_in = params.w_force + config.rho                                       # input Hessian diag
     u_ref = reference_forces(problem, params, config).reshape(n, 12)
@@ -301,20 +304,20 @@ def _solve_admm(problem: MPCProblem, params: MPCParams, config: MPCConfig,
         lin_u = -params.w_force * u_ref - config.rho * (z - y)              # [N, 12]
 
         def backward(s_hat, k_inputs):
-            b_k, p_next, qux, quu_inv, lin_k, q_k, xr_k, d_k = k_inputs
-            h = p_next @ d_k + s_hat - q_k * xr_k
+            b_k, p_next, qux, quu_inv, lin_k, q_k, xr_k, e_k = k_inputs
+            h = p_next @ d + s_hat - q_k * xr_k + p_next @ e_k
             kff = -quu_inv @ (lin_k + b_k.T @ h)
             return a.T @ h + qux.T @ kff, kff
 
         _, kffs = jax.lax.scan(backward, jnp.zeros(12),
-                               (b, p_seq, qux_seq, quu_invs, lin_u, q, x_ref, d), reverse=True)
+                               (b, p_seq, qux_seq, quu_invs, lin_u, q, x_ref, e), reverse=True)
 
         def forward(x, k_inputs):
-            b_k, gain, kff, d_k = k_inputs
+            b_k, gain, kff, e_k = k_inputs
             u = gain @ x + kff
-            return a @ x + b_k @ u + d_k, u
+            return a @ x + b_k @ u + d + e_k, u
 
-        _, u = jax.lax.scan(forward, problem.x0, (b, gains, kffs, d))
+        _, u = jax.lax.scan(forward, problem.x0, (b, gains, kffs, e))
         return u
 
     proj = lambda f: project_forces(f.reshape(n, 4, 3), contact, params.mu,  # noqa: E731
