@@ -60,6 +60,10 @@ class ControllerConfig:
       flight_retraction: in a flight gait, how far the feet are pulled towards the base at
         mid-flight (m). The base's own rise gives ground clearance; retracting the legs
         swaps angular momentum with the trunk and pitches it.
+      flight_leg_floor: in flight, the swing never ends a foot closer than this below the
+        base (m); 0: no floor. See ``flight_swing``.
+      flight_follow_tilt: in flight, the feet's heights turn with the trunk's deviation from
+        its reference orientation. See ``flight_swing``.
       observer: the online estimate of unmodelled joint losses (``observer``).
       estimator: the base-state filter between measurement and control (``estimator``).
     """
@@ -72,6 +76,8 @@ class ControllerConfig:
     touchdown_weight: float = 3.0
     record_lag: float = 0.03
     flight_retraction: float = 0.0
+    flight_leg_floor: float = 0.22
+    flight_follow_tilt: bool = True
     observer: observer_lib.ObserverConfig = observer_lib.ObserverConfig()
     estimator: estimator_lib.EstimatorConfig = estimator_lib.EstimatorConfig()
 
@@ -387,17 +393,8 @@ def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerSt
     up = jnp.array([0.0, 0.0, 1.0]) * params.foot_radius
     target = cs.footholds[phase.foothold, jnp.arange(4)] + up
     if g.has_flight:
-        # In flight the feet move relative to the (ballistic) base, from where they left it to
-        # where the target will be relative to the base at touch-down: the legs barely move,
-        # so they exchange little angular momentum with the trunk.
-        t_left = (1.0 - phase.swing_progress) * g.swing_duration
-        base_td = (rs.pos + rs.linvel * t_left[:, None]
-                   - 0.5 * mpc.GRAVITY * (t_left**2)[:, None] * jnp.array([0.0, 0.0, 1.0]))
-        rel_pos, rel_vel = gait_lib.swing_trajectory(liftoff + up - liftoff_base, target - base_td,
-                                                     phase.swing_progress, g.swing_duration,
-                                                     config.flight_retraction,
-                                                     -liftoff_basevel)
-        swing_pos, swing_vel = rs.pos + rel_pos, rs.linvel + rel_vel
+        swing_pos, swing_vel = flight_swing(config, params, cs, rs, phase, target,
+                                            liftoff + up - liftoff_base, liftoff_basevel)
     else:
         swing_pos, swing_vel = gait_lib.swing_trajectory(liftoff + up, target,
                                                          phase.swing_progress,
@@ -411,6 +408,69 @@ def torques(config: ControllerConfig, params: ControllerParams, cs: ControllerSt
     return cs.replace(step=cs.step + 1, liftoff=liftoff, liftoff_base=liftoff_base,
                       liftoff_basevel=liftoff_basevel,
                       observer=observer_lib.record_torque(obs, tau)), tau
+
+
+#: Largest trunk deviation (rad) the flight swing aims the feet's heights for.
+MAX_AIMED_TILT = 0.3
+
+
+def flight_swing(config: ControllerConfig, params: ControllerParams, cs: ControllerState,
+                 rs: RobotState, phase: gait_lib.FootPhase, target: jax.Array,
+                 start_rel: jax.Array, liftoff_basevel: jax.Array
+                 ) -> tuple[jax.Array, jax.Array]:
+    """Swing-foot position and velocity targets [4, 3] (world) of a flight gait.
+
+    The feet move relative to the (ballistic) base, from where they left it (``start_rel``
+    [4, 3], foot centre minus base at lift-off, with the base velocity ``liftoff_basevel``
+    then) to where the target (``target`` [4, 3], foot centres) will be relative to the base at
+    touch-down: the legs barely move, so they exchange little angular momentum with the trunk.
+    Two guards, measured on the CPU (128 random 10-transition jump plans, transition success,
+    nominal / randomized plants: 97.0 / 93.3 % without either):
+
+    - Leg floor (``flight_leg_floor``): the end point is at least that far below the base. A
+      push-off that missed force (the first of a plan on a lossy plant, before the joint-loss
+      estimator has seen a swing) falls short of its arc; aiming the feet at the ground at the
+      scheduled time then draws them up as the trunk falls, and it lands in a crouch with the
+      base 0.13-0.15 m high and the hips on the ground. With the floor it lands a little early
+      on extended legs (99.2 / 93.0 % with the floor alone).
+    - Tilt (``flight_follow_tilt``): the feet's heights relative to the base turn with the
+      trunk's deviation from its reference orientation. Held in world axes instead, a rolled
+      trunk extends the legs on one side and retracts them on the other, and the reaction
+      rolls it further: on a failing plan the roll grew ~1.5x every 20 ms of flight, to the
+      0.5 rad fall. The swing's end point is aimed back by the present deviation (at most
+      ``MAX_AIMED_TILT``), so that a foot that reaches it under a trunk still that far off
+      meets the ground at the planned height and time. Horizontal positions stay in world
+      axes, where the targets are. Measured (same plans): 100 / 97.6 % with both guards,
+      contact error 0.45 / 0.41 cm mean; heights turned without the aim 100 / 100 % but
+      1.0 cm (feet early on one side, late on the other); horizontal positions turned too
+      1.9 cm; aiming for the deviation extrapolated to touch-down 100 / 97.1 %.
+    """
+    g = config.gait
+    z = jnp.array([0.0, 0.0, 1.0])
+    t_left = (1.0 - phase.swing_progress) * g.swing_duration                  # [4]
+    base_td = rs.pos + rs.linvel * t_left[:, None] - 0.5 * mpc.GRAVITY * t_left[:, None] ** 2 * z
+    end_rel = target - base_td
+    if config.flight_follow_tilt:
+        t = cs.step * config.physics_dt
+        ref = reference(config, params, cs.footholds, t[None],
+                        geometry.quat_to_euler(rs.quat)[2], cs.num_transitions)[0]
+        q_ref = geometry.euler_to_quat(ref[:3])
+        tilt = geometry.quat_to_rotvec(geometry.quat_mul(rs.quat, geometry.quat_conj(q_ref)))
+        tilt_rate = rs.angvel - ref[6:9]                                      # world axes
+        aimed = tilt * jnp.minimum(1.0, MAX_AIMED_TILT / jnp.maximum(jnp.linalg.norm(tilt), 1e-9))
+        end_rel = end_rel.at[:, 2].add(-jnp.cross(aimed, end_rel)[:, 2])
+    if config.flight_leg_floor > 0:
+        end_rel = end_rel.at[:, 2].set(jnp.minimum(end_rel[:, 2], -config.flight_leg_floor))
+    rel_pos, rel_vel = gait_lib.swing_trajectory(start_rel, end_rel, phase.swing_progress,
+                                                 g.swing_duration, config.flight_retraction,
+                                                 -liftoff_basevel)
+    if config.flight_follow_tilt:
+        turn = geometry.quat_to_mat(geometry.rotvec_to_quat(tilt))
+        turned = rel_pos @ turn.T
+        turned_vel = rel_vel @ turn.T + jnp.cross(tilt_rate, turned)
+        rel_pos = rel_pos.at[:, 2].set(turned[:, 2])
+        rel_vel = rel_vel.at[:, 2].set(turned_vel[:, 2])
+    return rs.pos + rel_pos, rs.linvel + rel_vel
 
 
 def estimate(config: ControllerConfig, params: ControllerParams, cs: ControllerState,

@@ -71,6 +71,13 @@ def quat_to_rotvec(quat: jax.Array) -> jax.Array:
     return jnp.where(s > 1e-7, angle / jnp.maximum(s, 1e-12), 2.0) * q[1:]
 
 
+def euler_to_quat(euler: jax.Array) -> jax.Array:
+    """[3] roll, pitch, yaw (Z-Y-X convention, as ``quat_to_euler``) -> [4] unit quaternion."""
+    e = jnp.eye(3, dtype=euler.dtype)
+    qx, qy, qz = (rotvec_to_quat(e[i] * euler[i]) for i in range(3))
+    return quat_mul(quat_mul(qz, qy), qx)
+
+
 def quat_conj(quat: jax.Array) -> jax.Array:
     """[4] the inverse rotation of a unit quaternion [4]."""
     return quat * jnp.array([1.0, -1.0, -1.0, -1.0])

@@ -14,6 +14,7 @@ import pytest
 from mjxplan import controller as ctrl
 from mjxplan import estimator
 from mjxplan import gait as gait_lib
+from mjxplan import geometry
 from mjxplan import mpc
 from mjxplan import mujoco_c
 from mjxplan import robot as robot_lib
@@ -122,6 +123,41 @@ def test_standing_solve_carries_the_weight_inside_the_cone(go2, standing):
     assert lifted == pytest.approx(go2.mass * (mpc.GRAVITY + 1.5), rel=0.05)
 
 
+def test_flight_swing_turns_the_feet_heights_with_the_trunk_and_keeps_a_leg_floor(go2):
+    """In flight, the feet's heights relative to the base turn with a rolled trunk (no
+    extension on one side and retraction on the other); the end of the swing is aimed back at
+    the ground, and a base fallen short of its arc keeps the legs ``flight_leg_floor`` long."""
+    params = ctrl.default_params(go2)
+    rs = rollout.robot_state(go2, rollout.init_data(go2, robot_lib.settle_qpos(go2)))
+    feet = ctrl.contact_points(params, rs)
+    up = jnp.array([0.0, 0.0, 1.0]) * params.foot_radius
+    start_rel = feet + up - rs.pos
+    roll = 0.1
+    rolled = rs.replace(quat=jnp.asarray(geometry.rotvec_to_quat(jnp.array([roll, 0.0, 0.0]))))
+    lateral = np.asarray(start_rel[:, 1])                               # FL, FR, RL, RR
+
+    def heights(config, state, step):
+        cs = ctrl.init(config, params, rs, jnp.broadcast_to(feet, (2, 4, 3)))
+        cs = cs.replace(step=jnp.asarray(step, jnp.int32))
+        phase = gait_lib.foot_phase(config.gait, step * config.physics_dt, 2)
+        pos, _ = ctrl.flight_swing(config, params, cs, state, phase, feet + up, start_rel,
+                                   jnp.zeros((4, 3)))
+        return np.asarray(pos[:, 2] - state.pos[2])
+
+    on = ctrl.default_config("jump")
+    off = ctrl.default_config("jump", flight_follow_tilt=False, flight_leg_floor=0.0)
+    just_up, about_down = 105, 249                                      # flight progress 0.03, 0.99
+    turned = heights(on, rolled, just_up) - heights(off, rolled, just_up)
+    np.testing.assert_allclose(turned, roll * lateral, atol=2e-3)
+    # Aimed back: at touch-down the feet meet the ground under a still-rolled trunk.
+    np.testing.assert_allclose(heights(on, rolled, about_down), heights(off, rolled, about_down),
+                               atol=2e-3)
+    # A base 10 cm below its arc: the legs end 0.22 m long rather than pulled up by 10 cm.
+    low = rs.replace(pos=rs.pos - jnp.array([0.0, 0.0, 0.1]))
+    assert np.all(heights(off, low, about_down) > -0.2)
+    np.testing.assert_allclose(heights(on, low, about_down), -on.flight_leg_floor, atol=3e-3)
+
+
 def test_admm_matches_a_long_fista_solve(standing):
     """Both solvers reach the same optimum on a problem where the robot is 5 cm too high."""
     import dataclasses
@@ -147,8 +183,11 @@ def test_admm_matches_a_long_fista_solve(standing):
 def jump_setup(go2):
     # The ideal plant's sensors are exact: the base-state filter is told so (off), which makes
     # this today's controller (the filter's own tests: tests/test_estimator.py).
+    # Its flight swing is the one of the stored run too (the guards of ``ctrl.flight_swing``,
+    # made for lossy plants, off).
     config = rollout.default_rollout_config(
-        "jump", estimator=estimator.EstimatorConfig(enabled=False))
+        "jump", estimator=estimator.EstimatorConfig(enabled=False), flight_follow_tilt=False,
+        flight_leg_floor=0.0)
     params = ctrl.default_params(go2)
     feet = np.asarray(rollout.start_feet(go2, params))
     # From plain user code: jit(vmap(rollout)) over plans.
@@ -217,7 +256,7 @@ def test_ideal_plant_reproduces_the_stored_trajectory(mixed_batch):
     """The feasible plan's base and feet, cycle by cycle, within 1e-4 m of the run stored
     (``tests/data/ideal_jump_trajectory.npz``) before the plant became separate from the
     controller's model: the ideal plant is today's robot (with the controller's base filter
-    off, as for exact sensors)."""
+    off, as for exact sensors, and the flight swing of that run)."""
     plans, tr = mixed_batch
     ref = np.load(IDEAL_RUN, allow_pickle=False)
     np.testing.assert_allclose(np.asarray(plans[0]), ref["plan"], atol=1e-6)
