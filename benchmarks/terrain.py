@@ -125,12 +125,12 @@ def _plants(robot, kind: str, n: int):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), one)
 
 
-def reference(n_seeds: int, plants: list[str]) -> None:
+def reference(n_seeds: int, plants: list[str], gaits=("jump", "trot"), ratios=RATIOS) -> None:
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     rows = []
-    for gait, kind in itertools.product(("jump", "trot"), plants):
+    for gait, kind in itertools.product(gaits, plants):
         cfg = verify_lib.default_verify_config(gait)
-        for ratio in RATIOS:
+        for ratio in ratios:
             terrains, plans, seeds = _plans_for(np.arange(n_seeds), ratio)
             v = jax.tree.map(np.asarray, verify_lib.verify(
                 stones, terrains, plans, cfg, plant=_plants(stones, kind, len(seeds))))
@@ -197,6 +197,9 @@ def main(argv=None) -> None:
     p.add_argument("--seeds", type=int, default=400)
     p.add_argument("--plants", default=",".join(PLANTS),
                    help="plants of the reference section (default %(default)s)")
+    p.add_argument("--gaits", default="jump,trot", help="gaits of the reference section")
+    p.add_argument("--ratios", type=float, nargs="+", default=list(RATIOS),
+                   help="stone size ratios of the reference section")
     p.add_argument("--plans", nargs="+", default=[
         "docs/search/cpu_seeds0-49_jump_0.5_dyn_adjust_0.2_0.4.csv",
         "docs/search/cpu_seeds0-49_trot_0.5_dyn_adjust_0.2_0.4.csv"],
@@ -213,7 +216,10 @@ def main(argv=None) -> None:
         plants = [k for k in args.plants.split(",") if k]
         if not plants or any(k not in PLANTS for k in plants):
             p.error(f"--plants takes {', '.join(PLANTS)}; got {args.plants!r}")
-        reference(args.seeds, plants)
+        gaits = [g for g in args.gaits.split(",") if g]
+        if not gaits or any(g not in ("jump", "trot") for g in gaits):
+            p.error(f"--gaits takes jump, trot; got {args.gaits!r}")
+        reference(args.seeds, plants, gaits, args.ratios)
     if "adjustment" in sections:
         adjustment(args.plans, args.checkpoints)
 
