@@ -29,6 +29,7 @@ import numpy as np
 
 from benchmarks import common
 from mjxplan import controller as ctrl
+from mjxplan import gait as gait_lib
 from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
 from mjxplan import rollout
@@ -217,9 +218,13 @@ def main(argv=None) -> None:
         if not plants or any(k not in PLANTS for k in plants):
             p.error(f"--plants takes {', '.join(PLANTS)}; got {args.plants!r}")
         gaits = [g for g in args.gaits.split(",") if g]
-        if not gaits or any(g not in ("jump", "trot") for g in gaits):
-            p.error(f"--gaits takes jump, trot; got {args.gaits!r}")
-        reference(args.seeds, plants, gaits, args.ratios)
+        if not gaits or any(g not in gait_lib.GAITS for g in gaits):
+            p.error(f"--gaits takes {', '.join(gait_lib.GAITS)}; got {args.gaits!r}")
+        try:
+            ratios = [terrain_lib.check_ratio(r) for r in args.ratios]
+        except terrain_lib.TerrainError as e:
+            p.error(str(e))
+        reference(args.seeds, plants, gaits, ratios)
     if "adjustment" in sections:
         adjustment(args.plans, args.checkpoints)
 
