@@ -46,17 +46,13 @@ def _batched_rollout(go2, cfg):
         go2, cfg, params, plan, plant=plant, key=key)))
 
 
-PLANTS = ("ideal", "nominal", "randomized")
+PLANTS = plant_lib.KINDS
 
 
 def _plants(go2, name: str, n: int, seed: int):
     """``n`` plants of kind ``name`` (randomized: each its own sample) and noise keys."""
     k_plant, k_noise = jax.random.split(jax.random.key(1000 + seed))
-    if name == "randomized":
-        plants = jax.vmap(lambda k: plant_lib.sample(k, go2))(jax.random.split(k_plant, n))
-    else:
-        plants = _tile(plant_lib.ideal(go2) if name == "ideal" else plant_lib.nominal(go2), n)
-    return plants, jax.random.split(k_noise, n)
+    return plant_lib.batch(name, go2, k_plant, n), jax.random.split(k_noise, n)
 
 
 def _tile(params, n):

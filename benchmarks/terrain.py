@@ -114,16 +114,12 @@ def verify_cost(gait: str, sizes: list[int]) -> None:
                               "settle period + 0.3 s hold; median of 3 calls."))
 
 
-PLANTS = ("ideal", "nominal", "randomized")
+PLANTS = plant_lib.KINDS
 
 
 def _plants(robot, kind: str, n: int):
     """``n`` plants of ``kind`` (randomized: each its own sample, keys from seed 7)."""
-    if kind == "randomized":
-        return jax.vmap(lambda k: plant_lib.sample(k, robot))(
-            jax.random.split(jax.random.key(7), n))
-    one = plant_lib.ideal(robot) if kind == "ideal" else plant_lib.nominal(robot)
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), one)
+    return plant_lib.batch(kind, robot, jax.random.key(7), n)
 
 
 def reference(n_seeds: int, plants: list[str], gaits=("jump", "trot"), ratios=RATIOS) -> None:

@@ -18,6 +18,14 @@ U(-0.10, 0.45) m forward and U(-0.25, 0.25) m lateral per transition, per-foot o
 U(-0.08, 0.08) m per axis, target heights U(-0.04, 0.04) m; trot: wider (see ``PLANS``). The
 label balance is printed in the closing summary and measured in BENCHMARKS.md.
 
+The plant (``--plant``, default ``randomized``; DESIGN.md §3b): every environment of a round
+simulates its own sample of ``plant.PlantRanges`` for its whole plan (and its own sensing
+noise), and a label says whether the transition succeeded on that plant, so the classifier
+learns what is feasible for a robot the controller does not know exactly. ``nominal`` and
+``ideal`` run one plant everywhere; ``ideal`` reproduces the datasets made before plants
+existed (the plans' keys are unchanged; the plants and noise draw from keys folded out of the
+round's).
+
 The predictor's data: on flat ground a commanded target height is never reached (the foot
 lands on the ground), so the default plans teach the residual of missing a height, which never
 happens on stones, where every target lies on a stone top; a level field (``--height 0``:
@@ -49,6 +57,7 @@ from mjxplan import cli
 from mjxplan import controller as ctrl
 from mjxplan import dataset
 from mjxplan import gait as gait_lib
+from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
 from mjxplan import rollout
 
@@ -95,8 +104,10 @@ class CollectConfig:
     plan_length: int = 16
     seed: int = 0
     plans: PlanDistribution | None = None
+    plant: str = "randomized"
 
     def __post_init__(self):
+        plant_lib.check_kind(self.plant)
         if self.plans is None:
             object.__setattr__(self, "plans", default_plans(self.gait))
 
@@ -114,30 +125,42 @@ class CollectConfig:
         return d
 
 
-def make_round_fn(robot: robot_lib.Robot, config: CollectConfig):
-    """The jittable function of one round: key -> shard arrays (``dataset.FIELDS``, [B, T, ...]).
+#: Keys folded out of a round's key for its plants and its sensing noise (the plans use the
+#: round's key itself).
+PLANT_KEY, NOISE_KEY = 1, 2
 
-    Written for one environment and vmapped; the caller shards its batch axis.
+
+def make_round_fn(robot: robot_lib.Robot, config: CollectConfig):
+    """The jittable functions of one round.
+
+    Returns:
+      ``inputs_of(key)``: the round's per-environment inputs (plans [B, T, 4, 3], plants [B],
+      noise keys [B]); ``one_env(plan, plant, key)``: one environment's shard arrays
+      (``dataset.FIELDS``, [T, ...]), to be vmapped (the caller shards its batch axis).
     """
     cfg = rollout.default_rollout_config(config.gait, reset_on_failure=True)
     params = ctrl.default_params(robot)
     feet0 = rollout.start_feet(robot, params)
     pd = config.plans
 
-    def plans_of(key):
-        return rollout.random_plans(key, feet0, config.num_envs, config.plan_length,
-                                    forward=(pd.forward_min, pd.forward_max),
-                                    lateral=pd.lateral, perturbation=pd.perturbation,
-                                    height=pd.height)
+    def inputs_of(key):
+        plans = rollout.random_plans(key, feet0, config.num_envs, config.plan_length,
+                                     forward=(pd.forward_min, pd.forward_max),
+                                     lateral=pd.lateral, perturbation=pd.perturbation,
+                                     height=pd.height)
+        plants = plant_lib.batch(config.plant, robot, jax.random.fold_in(key, PLANT_KEY),
+                                 config.num_envs)
+        keys = jax.random.split(jax.random.fold_in(key, NOISE_KEY), config.num_envs)
+        return plans, plants, keys
 
-    def one_env(plan):
-        tr = rollout.rollout(robot, cfg, params, plan)
+    def one_env(plan, plant, key):
+        tr = rollout.rollout(robot, cfg, params, plan, plant=plant, key=key)
         rec = jax.vmap(dataset.transition_record)(tr.state_before, tr.state_after,
                                                   tr.feet_before, tr.targets, tr.achieved)
         return {**rec, "label": tr.success, "contact_error": tr.contact_error,
                 "reset": tr.reset}
 
-    return plans_of, one_env
+    return inputs_of, one_env
 
 
 def _flatten(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -154,10 +177,10 @@ class Collector:
             raise ValueError(f"--num-envs {config.num_envs} must be a multiple of the "
                              f"{len(self.devices)} local devices")
         robot = robot_lib.load()
-        plans_of, one_env = make_round_fn(robot, config)
+        inputs_of, one_env = make_round_fn(robot, config)
         mesh = jax.sharding.Mesh(np.array(self.devices), ("envs",))
         self._sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("envs"))
-        self._plans = jax.jit(plans_of)
+        self._inputs = jax.jit(inputs_of)
         self._envs = jax.jit(jax.vmap(one_env), in_shardings=self._sharding,
                              out_shardings=self._sharding)
         self.compile_seconds = 0.0
@@ -172,16 +195,16 @@ class Collector:
         if self._compiled is not None:
             return 0.0
         t0 = time.perf_counter()
-        plans = jax.device_put(self._plans(self.key(0)), self._sharding)
-        self._compiled = self._envs.lower(plans).compile()
+        inputs = jax.device_put(self._inputs(self.key(0)), self._sharding)
+        self._compiled = self._envs.lower(*inputs).compile()
         self.compile_seconds = time.perf_counter() - t0
         return self.compile_seconds
 
     def run_round(self, round_index: int) -> dict[str, np.ndarray]:
         """The shard arrays of one round (flattened [B * T, ...], environment-major)."""
         self.compile()
-        plans = jax.device_put(self._plans(self.key(round_index)), self._sharding)
-        return _flatten(jax.device_get(self._compiled(plans)))
+        inputs = jax.device_put(self._inputs(self.key(round_index)), self._sharding)
+        return _flatten(jax.device_get(self._compiled(*inputs)))
 
 
 @functools.lru_cache(maxsize=4)
@@ -303,6 +326,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--plan-length", type=cli.integer("--plan-length", True), default=d.plan_length,
                    help="transitions per environment per round (default %(default)s)")
     p.add_argument("--seed", type=cli.integer("--seed"), default=d.seed)
+    p.add_argument("--plant", default=d.plant, help=f"the simulated robot: "
+                   f"{', '.join(plant_lib.KINDS)} (default %(default)s: each environment its own "
+                   "sample of plant.PlantRanges)")
     p.add_argument("--out", required=True, help="dataset directory (created; resumed if it "
                                                  "holds a partial run with the same arguments)")
     for f in dataclasses.fields(PlanDistribution):
@@ -318,6 +344,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         gait_lib.get(args.gait)
+        plant_lib.check_kind(args.plant)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -326,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, f.name) is not None})
     config = CollectConfig(gait=args.gait, transitions=args.transitions,
                            num_envs=args.num_envs, plan_length=args.plan_length,
-                           seed=args.seed, plans=plans)
+                           seed=args.seed, plans=plans, plant=args.plant)
     cli.enable_compilation_cache()
     try:
         s = collect(config, args.out, progress=not args.no_progress)
@@ -355,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
             ("transitions/s (compile apart)", f"{s['transitions_per_second']:,.0f}"),
             ("devices", s["devices"])]
     width = max(len(a) for a, _ in rows)
-    print(f"dataset {args.out} ({args.gait})")
+    print(f"dataset {args.out} ({args.gait}, {args.plant} plant)")
     for a, b in rows:
         print(f"  {a:<{width}}  {b}")
     return 0

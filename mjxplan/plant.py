@@ -11,6 +11,8 @@ a leading axis, as over terrains.
 - ``nominal()``: the paper's simulator: joint damping 2 and friction loss 0.2 N m that the
   controller does not model, a motor speed envelope, one physics step of actuation delay.
 - ``sample(key, ranges)``: a randomized plant (``PlantRanges``: the documented ranges).
+- ``batch(kind, key, n)``: ``n`` plants of one of ``KINDS`` by name (randomized: each its own
+  sample), the form the CLIs and benchmarks take.
 
 ``scene_model`` writes a plant into an MJX model's per-world fields (flat ground, or a stone
 world from ``terrain.world_model``); ``actuate`` applies the plant's motors (delay, strength,
@@ -238,6 +240,29 @@ def sample(key: jax.Array, robot: Robot, ranges: PlantRanges = PlantRanges()) ->
         knee_speed=KNEE_FRACTION * speed * u("knee", ranges.knee_scale),
         delay_steps=jax.random.choice(k["delay"], jnp.asarray(ranges.delay_steps, jnp.int32)),
         noise=SensingNoise(**{n: _f32(v) for n, v in ranges.noise.items()}))
+
+
+#: The plant kinds by name (``batch``; the ``--plant`` options).
+KINDS = ("ideal", "nominal", "randomized")
+
+
+def check_kind(kind: str) -> str:
+    """``kind`` if it names a plant kind; else a one-line ``PlantError``."""
+    if kind not in KINDS:
+        raise PlantError(f"unknown plant {kind!r}; expected one of {', '.join(KINDS)}")
+    return kind
+
+
+def batch(kind: str, robot: Robot, key: jax.Array, n: int,
+          ranges: PlantRanges = PlantRanges()) -> Plant:
+    """``n`` plants of ``kind`` (a leading ``[n]`` axis): ``ideal`` or ``nominal`` repeated,
+    or ``randomized``: each its own ``sample`` (keys split from ``key``; the others ignore
+    it)."""
+    check_kind(kind)
+    if kind == "randomized":
+        return jax.vmap(lambda k: sample(k, robot, ranges))(jax.random.split(key, n))
+    one = ideal(robot) if kind == "ideal" else nominal(robot)
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), one)
 
 
 def base_model(robot: Robot, plant: Plant | None) -> mjx.Model:

@@ -326,10 +326,12 @@ def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict[str, Any] = {"data": ", ".join(data_names), "gait": manifest.get("gait"),
+                               # datasets made before plants existed ran on the ideal plant
+                               "plant": sorted({m.get("plant", "ideal") for m in manifests}),
                                "train_transitions": int(len(tr["label"])),
                                "val_transitions": int(len(va["label"])),
                                "config": dataclasses.asdict(config)}
-    described = [{k: m.get(k) for k in ("gait", "transitions", "seed", "plans")}
+    described = [{k: m.get(k) for k in ("gait", "transitions", "seed", "plans", "plant")}
                  for m in manifests]
     extra = {"gait": manifest.get("gait"), "train_config": dataclasses.asdict(config),
              "dataset": described[0] if len(described) == 1 else described}

@@ -84,6 +84,21 @@ def test_interrupted_collection_resumes_to_the_same_dataset(collected):
     assert np.isfinite(b["features"]).all()
 
 
+def test_each_environment_simulates_its_own_plant_sample(collected, go2):
+    """Randomized by default: a round's environments get different plants, the same ones
+    again for the same round key, and the manifest and metrics name the plant."""
+    inputs_of, _ = collect.make_round_fn(go2, TINY)
+    plans, plants, keys = inputs_of(jax.random.key(0))
+    again = inputs_of(jax.random.key(0))[1]
+    assert plants.damping.shape == (TINY.num_envs, 4, 3) and not plants.exact
+    assert not np.allclose(plants.damping[0], plants.damping[1])
+    np.testing.assert_array_equal(plants.damping, again.damping)
+    ideal = collect.make_round_fn(go2, dataclasses.replace(TINY, plant="ideal"))[0]
+    np.testing.assert_array_equal(ideal(jax.random.key(0))[0], plans)   # plans: the same keys
+    assert ideal(jax.random.key(0))[1].exact
+    assert dataset.read_manifest(collected / "full")["plant"] == "randomized"
+
+
 def test_resume_with_other_arguments_is_refused(collected):
     other = collect.CollectConfig(gait="jump", transitions=11, num_envs=2, plan_length=2, seed=4)
     with pytest.raises(dataset.DatasetError, match="other arguments"):
@@ -147,6 +162,7 @@ def test_readme_collect_then_train(collected, tmp_path, capsys, no_persistent_ca
     (["--transitions", "0"], "must be positive"),
     (["--seed", "x1"], "must be an integer"),
     (["--num-envs", "-3"], "must be positive"),
+    (["--plant", "perfect"], "unknown plant"),
 ])
 def test_collect_cli_bad_arguments(tmp_path, args, expect):
     r = subprocess.run([sys.executable, "-m", "mjxplan.collect", "--out", str(tmp_path / "o"),

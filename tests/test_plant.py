@@ -32,6 +32,20 @@ def test_a_sample_is_deterministic_in_its_key_and_inside_its_ranges(go2):
     assert not many.exact and plant_lib.ideal(go2).exact
 
 
+def test_plants_by_name(go2):
+    """``batch``: randomized plants are the vmapped samples of the split key; the others are
+    one plant repeated; an unknown name is a one-line error."""
+    key = jax.random.key(5)
+    many = plant_lib.batch("randomized", go2, key, 3)
+    one = plant_lib.sample(jax.random.split(key, 3)[1], go2)
+    np.testing.assert_array_equal(many.damping[1], one.damping)
+    nom = plant_lib.batch("nominal", go2, key, 3)
+    np.testing.assert_array_equal(nom.damping[2], plant_lib.nominal(go2).damping)
+    assert plant_lib.batch("ideal", go2, key, 2).exact and not nom.exact
+    with pytest.raises(plant_lib.PlantError, match="unknown plant 'perfect'; expected one of"):
+        plant_lib.batch("perfect", go2, key, 2)
+
+
 @pytest.mark.parametrize("changes,expect", [
     ({"damping": (-0.1, 2.0)}, "damping must not be negative"),
     ({"payload": (1.0, 0.5)}, "payload: min 1.0 > max 0.5"),
