@@ -7,9 +7,11 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from benchmarks import common
 from mjxplan import collect
+from mjxplan import plant as plant_lib
 
 
 def main(argv=None) -> None:
@@ -19,24 +21,33 @@ def main(argv=None) -> None:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--plan-length", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--height", type=float, default=None,
+                   help="plan distribution: target heights (default: the gait's)")
+    p.add_argument("--plant", default=collect.CollectConfig().plant,
+                   choices=plant_lib.KINDS)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
+    plans = collect.default_plans(args.gait)
+    if args.height is not None:
+        plans = dataclasses.replace(plans, height=args.height)
     cfg = collect.CollectConfig(gait=args.gait, transitions=args.transitions,
                                 num_envs=args.num_envs, plan_length=args.plan_length,
-                                seed=args.seed)
+                                seed=args.seed, plans=plans, plant=args.plant)
     s = collect.collect(cfg, args.out, progress=False)
     err = s["contact_error_cm"]
-    row = [args.gait, f"{s['transitions']:,}", args.num_envs, args.plan_length,
+    row = [args.gait, args.plant, f"{plans.height:g}", f"{s['transitions']:,}", args.num_envs, args.plan_length,
            s["new_shards"], f"{s['transitions_per_second']:,.0f}", f"{s['run_seconds']:.1f}",
            f"{s['compile_seconds']:.1f}", f"{s['wall_seconds']:.1f}",
            f"{100 * s['positive_fraction']:.1f}", f"{100 * s['reset_fraction']:.1f}",
            f"{err['mean']:.2f} / {err['median']:.2f}", s["devices"]]
     print(common.append("Flat-ground data collection (python -m mjxplan.collect)",
-                        ["gait", "transitions", "envs", "plan length", "shards",
+                        ["gait", "plant", "target heights m", "transitions", "envs", "plan length", "shards",
                          "transitions/s (compile apart)", "run s", "compile s", "wall s",
                          "positive %", "reset %", "contact err cm mean / median (positive)",
                          "devices"], [row],
-                        notes="Default plan distribution (mjxplan/collect.py); seed "
+                        notes="Default plan distribution (mjxplan/collect.py) but for the "
+                              "target heights named; plants: mjxplan/plant.py (randomized: "
+                              "each environment its own sample); seed "
                               f"{args.seed}; rows recorded = rounds x envs x plan length, "
                               "truncated to --transitions."))
 

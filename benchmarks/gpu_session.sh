@@ -18,6 +18,12 @@
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
 #           8 and with 1 candidate per verification call
 #   search_more  seeds 0-49 of the other variants of issue 7
+#   robust_data  issue 20's networks, per gait of GAITS (default jump trot): the paper-sized
+#           flat-ground set and a level-field set (--height 0), both on randomized plants (each
+#           environment its own sample), the classifier trained on the first, the predictor on
+#           their union (jump) or the level field alone (trot), as shipped before
+#           (results.tar.gz: rck/GAIT/...)
+#   throughput_plants  issue 19's throughput row alone (jump, batch 8192, randomized and ideal)
 #   plants  the plant issue's figures: controller accuracy on 256 random plans per gait on the
 #           ideal, nominal and randomized plants; throughput, jump, batch 8192, randomized and
 #           ideal plants; straight reference plans on stones, 400 seeds, nominal and randomized
@@ -109,6 +115,25 @@ plants)
     --throughput-gaits jump --plants randomized,ideal > $R/throughput.txt 2>&1; pack
   timeout ${REF_S:-150} python3 -m benchmarks.terrain --sections reference --plants nominal,randomized \
     > $R/reference.txt 2>&1; pack ;;
+robust_data)
+  for g in ${GAITS:-jump trot}; do
+    timeout $(left) python3 -m benchmarks.collect --gait $g --transitions 143000 --num-envs 16384 \
+      --plan-length 9 --seed 0 --plant randomized --out /tmp/rdata/$g > $R/rcollect_$g.txt 2>&1
+    pack
+    timeout $(left) python3 -m benchmarks.collect --gait $g --transitions 131072 --num-envs 16384 \
+      --plan-length 8 --seed 5 --height 0 --plant randomized --out /tmp/rpdata/$g \
+      > $R/rpcollect_$g.txt 2>&1
+    pack
+    timeout $(left) python3 -m mjxplan.train --data /tmp/rdata/$g --out $R/rck/$g \
+      --networks classifier > $R/rtrain_$g.txt 2>$R/rtrain_log_$g.txt
+    if [ $g = jump ]; then pdata="/tmp/rdata/$g /tmp/rpdata/$g"; else pdata=/tmp/rpdata/$g; fi
+    timeout $(left) python3 -m mjxplan.train --data $pdata --out $R/rpck/$g \
+      --networks predictor > $R/rptrain_$g.txt 2>$R/rptrain_log_$g.txt
+    pack
+  done ;;
+throughput_plants)
+  timeout ${THR_S:-150} python3 -m benchmarks.controller --sections throughput --batch 8192 \
+    --throughput-gaits jump --plants randomized,ideal > $R/throughput.txt 2>&1; pack ;;
 search_more)
   B="python3 -m benchmarks.search --out /tmp/sb"
   timeout ${MORE_S:-400} $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \

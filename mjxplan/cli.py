@@ -159,14 +159,23 @@ class Batching:
     Attributes:
       batch_envs: searches run in lock step, their candidates verified in one call.
       max_candidates: plans per search in one call (``PlannerConfig.max_candidates``).
+      plants: plants each candidate is verified on in that call (``PlannerConfig.plants``).
     """
 
     batch_envs: int
     max_candidates: int
+    plants: int = 1
+
+
+#: Robust verification's plants per candidate on an accelerator (on a CPU: 1, the nominal
+#: plant): a call costs about the same there whatever its size, so the plants come at little
+#: cost; 16 is issue 20's floor, not yet measured against others on a GPU.
+ACCELERATOR_PLANTS = 16
 
 
 def default_batching(num_searches: int, batch_envs: int | None = None,
-                     max_candidates: int | None = None, backend: str | None = None) -> Batching:
+                     max_candidates: int | None = None, backend: str | None = None,
+                     plants: int | None = None) -> Batching:
     """The backend-dependent batching defaults, decided here for every entry point.
 
     On a CPU, a rollout batch costs about its size times one plan and the first candidate
@@ -178,20 +187,26 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
     verifies one candidate per call there too (H200, seeds 0-9: median 2.00 s with 1, 3.01 s
     with 8: gathering 8 candidates takes about 9 iterations).
 
+    Robust verification multiplies a call by its plants per candidate: on a CPU one (the
+    nominal plant), on an accelerator ``ACCELERATOR_PLANTS``, the lock-step batch shrinking so
+    that a call stays ``ACCELERATOR_PLANS_PER_CALL`` rollouts.
+
     Args:
       num_searches: searches asked for (a search alone verifies one candidate per call; the
         lock-step batch is no larger than this; cap it by what is left to run).
-      batch_envs, max_candidates: the user's choices (None: decide).
+      batch_envs, max_candidates, plants: the user's choices (None: decide).
       backend: ``jax.default_backend()`` when None.
     """
     import jax
     backend = backend or jax.default_backend()
     if backend == "cpu":
-        return Batching(min(batch_envs or 1, max(num_searches, 1)), max_candidates or 1)
+        return Batching(min(batch_envs or 1, max(num_searches, 1)), max_candidates or 1,
+                        plants or 1)
     alone = batch_envs == 1 or num_searches <= 1
     k = max_candidates or (1 if alone else 8)
-    envs = batch_envs or max(1, ACCELERATOR_PLANS_PER_CALL // k)
-    return Batching(min(envs, max(num_searches, 1)), k)
+    plants = plants or ACCELERATOR_PLANTS
+    envs = batch_envs or max(1, ACCELERATOR_PLANS_PER_CALL // (k * plants))
+    return Batching(min(envs, max(num_searches, 1)), k, plants)
 
 
 def parse_seeds(text: str, name: str = "--env-seed") -> list[int]:

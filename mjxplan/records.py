@@ -1,8 +1,10 @@
 """One schema for search results, written by the search CLI, the experiments and the benchmarks.
 
 A ``SearchRecord`` is one search: its setting (gait, stone size, method, adjustment, heuristic
-weights), its outcome (success, iterations, verification rollouts and calls, wall time, contact
-error, the stone plan) and where it ran (device, commit). Records are rows of a CSV with the
+weights, the plant it was verified on, robust verification's plants and quorum, the kinematic
+envelope), its outcome (success, iterations, verification rollouts and calls, wall time,
+contact error, the fraction of its plants the plan succeeded on, the stone plan) and where it
+ran (device, commit). Records are rows of a CSV with the
 header ``FIELDS``; ``append`` writes one under an exclusive lock, so several processes may fill
 one file, and ``done_keys`` gives what a rerun skips (the resume key ``key``). A search that ran
 twice (overlapping processes) counts once: ``unique`` keeps the first.
@@ -10,7 +12,8 @@ twice (overlapping processes) counts once: ``unique`` keeps the first.
 ``plan_json`` is the plan file of one search (``schema`` ``mjxplan.plan/1``).
 
 Files written before this schema (the experiments' CSVs with method labels like
-``dyn+adjust`` and no plan or commit) are converted once by
+``dyn+adjust`` and no plan or commit; the files written before plants, whose searches all
+verified on the ideal plant, one plant, in the compact envelope) are converted once by
 ``python -m mjxplan.records upgrade FILE.csv ...``.
 """
 
@@ -35,10 +38,14 @@ import numpy as np
 from mjxplan import terrain as terrain_lib
 
 FIELDS = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
-          "beta", "success", "iterations", "verification_rollouts", "verification_calls",
-          "wall_seconds", "contact_error_cm", "plan", "device", "commit")
+          "beta", "plant", "plants", "plant_quorum", "kinematics", "success", "iterations",
+          "verification_rollouts", "verification_calls", "wall_seconds", "contact_error_cm",
+          "plant_success", "plan", "device", "commit")
 #: The fields that identify a search setting and seed: a rerun skips a row's key.
-KEY_FIELDS = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta")
+KEY_FIELDS = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta", "plant",
+              "plants", "plant_quorum", "kinematics")
+#: What the files written before plants existed searched with (``upgrade`` fills it in).
+_BEFORE_PLANTS = {"plant": "ideal", "plants": "1", "plant_quorum": "1", "kinematics": "compact"}
 PLAN_SCHEMA = "mjxplan.plan/1"
 _BASE_SIDE = terrain_lib.TerrainConfig().base_side       # m, the side of a ratio-1 stone
 
@@ -58,6 +65,10 @@ class Setting:
       method: kin or dyn (pruning).
       adjust: learned target adjustment in verification.
       alpha, beta: heuristic weights.
+      plant: the plant candidates were verified on first (``PlannerConfig.plant``).
+      plants, plant_quorum: robust verification: plants per candidate and how many must
+        succeed.
+      kinematics: the kinematic envelope's name (paper or compact).
     """
 
     gait: str
@@ -66,6 +77,10 @@ class Setting:
     adjust: bool
     alpha: float = 0.0
     beta: float = 0.0
+    plant: str = "nominal"
+    plants: int = 1
+    plant_quorum: int = 1
+    kinematics: str = "compact"
 
     def key(self, env_seed: int | None) -> tuple[str, ...]:
         """The resume key of this setting on ``env_seed``."""
@@ -91,10 +106,14 @@ class SearchRecord:
       method: kin or dyn (pruning).
       adjust: learned target adjustment in verification.
       alpha, beta: heuristic weights.
+      plant, plants, plant_quorum, kinematics: see ``Setting``.
       success: a verified plan was found.
-      iterations, verification_rollouts, verification_calls: the search's counts.
+      iterations, verification_rollouts, verification_calls: the search's counts (a rollout
+        is one candidate, whatever its number of plants).
       wall_seconds: search time, compilation apart.
       contact_error_cm: mean contact error of the verified plan (NaN without one).
+      plant_success: the fraction of its plants the verified plan succeeded on (NaN without
+        one).
       plan: [T, 4] stone indices of the verified plan, or None.
       device: the JAX device kind (e.g. "cpu", "NVIDIA H100 80GB HBM3").
       commit: the git commit that ran it.
@@ -116,18 +135,26 @@ class SearchRecord:
     plan: list | None = None
     device: str = ""
     commit: str = ""
+    plant: str = "nominal"
+    plants: int = 1
+    plant_quorum: int = 1
+    kinematics: str = "compact"
+    plant_success: float = math.nan
 
     @classmethod
     def from_result(cls, result, env_seed: int | None, gait: str, size_ratio: float,
                     method: str, adjust: bool, alpha: float, beta: float,
-                    device: str | None = None) -> "SearchRecord":
+                    plant: str = "nominal", plants: int = 1, plant_quorum: int = 1,
+                    kinematics: str = "compact", device: str | None = None) -> "SearchRecord":
         """The record of a ``search.SearchResult``."""
         return cls(env_seed, gait, float(size_ratio), method, bool(adjust), float(alpha),
                    float(beta), bool(result.success), int(result.iterations),
                    int(result.verification_rollouts), int(result.verification_calls),
                    float(result.wall_seconds), 100.0 * float(result.contact_error),
                    None if result.plan is None else np.asarray(result.plan).tolist(),
-                   device_kind() if device is None else device, commit())
+                   device_kind() if device is None else device, commit(), plant, int(plants),
+                   int(plant_quorum), kinematics,
+                   float(getattr(result, "plant_success", math.nan)))
 
     @property
     def label(self) -> str:
@@ -136,13 +163,14 @@ class SearchRecord:
 
     def row(self) -> list[str]:
         """The CSV row (``FIELDS`` order)."""
-        err = self.contact_error_cm
-        seed, gait, ratio, method, adjust, alpha, beta = self.key()
+        err, frac = self.contact_error_cm, self.plant_success
+        seed, gait, ratio, method, adjust, alpha, beta, plant, k, q, kin = self.key()
         return [seed, gait, ratio, f"{100 * self.size_ratio * _BASE_SIDE:.2f}", method,
-                adjust, alpha, beta, str(int(self.success)),
+                adjust, alpha, beta, plant, k, q, kin, str(int(self.success)),
                 str(self.iterations), str(self.verification_rollouts),
                 str(self.verification_calls), f"{self.wall_seconds:.3f}",
                 "" if math.isnan(err) else f"{err:.3f}",
+                "" if math.isnan(frac) else f"{frac:.4f}",
                 "" if self.plan is None else json.dumps(self.plan), self.device, self.commit]
 
     @classmethod
@@ -155,19 +183,24 @@ class SearchRecord:
                    int(row["verification_calls"]), float(row["wall_seconds"]),
                    float(row["contact_error_cm"]) if row["contact_error_cm"] else math.nan,
                    json.loads(row["plan"]) if row.get("plan") else None,
-                   row.get("device", ""), row.get("commit", ""))
+                   row.get("device", ""), row.get("commit", ""), row["plant"],
+                   int(row["plants"]), int(row["plant_quorum"]), row["kinematics"],
+                   float(row["plant_success"]) if row["plant_success"] else math.nan)
 
     def key(self) -> tuple[str, ...]:
         """The resume key (``KEY_FIELDS`` as written)."""
         return key(self.env_seed, self.gait, self.size_ratio, self.method, self.adjust,
-                   self.alpha, self.beta)
+                   self.alpha, self.beta, self.plant, self.plants, self.plant_quorum,
+                   self.kinematics)
 
 
 def key(env_seed: int | None, gait: str, size_ratio: float, method: str, adjust: bool,
-        alpha: float, beta: float) -> tuple[str, ...]:
+        alpha: float, beta: float, plant: str = "nominal", plants: int = 1,
+        plant_quorum: int = 1, kinematics: str = "compact") -> tuple[str, ...]:
     """The resume key of a search setting and seed, as its CSV row writes it."""
     return ("" if env_seed is None else str(env_seed), gait, f"{float(size_ratio):g}", method,
-            str(bool(adjust)), f"{float(alpha):g}", f"{float(beta):g}")
+            str(bool(adjust)), f"{float(alpha):g}", f"{float(beta):g}", plant, str(int(plants)),
+            str(int(plant_quorum)), kinematics)
 
 
 def key_of(row: dict[str, str]) -> tuple[str, ...]:
@@ -300,12 +333,18 @@ _CLI_V0 = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta"
 _SWEEP_V0 = ("gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha", "beta",
              "env_seed", "success", "iterations", "verification_rollouts", "verification_calls",
              "wall_seconds", "contact_error_cm", "device")
+#: The schema before plants (every search verified on the ideal plant, compact envelope).
+_RECORDS_V1 = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
+               "beta", "success", "iterations", "verification_rollouts", "verification_calls",
+               "wall_seconds", "contact_error_cm", "plan", "device", "commit")
 
 
 def upgrade(path: str | Path) -> int:
     """Rewrites a CSV of an earlier schema in this one (method labels "dyn+adjust" become
-    method "dyn" with adjust True; missing fields empty); returns the rows converted (0 for a
-    file already in this schema). A file of an unknown header is a one-line ValueError."""
+    method "dyn" with adjust True; the setting fields added with plants get what those
+    searches ran with: the ideal plant, one plant, the compact envelope; other missing fields
+    empty); returns the rows converted (0 for a file already in this schema). A file of an
+    unknown header is a one-line ValueError."""
     path = Path(path)
     with path.open() as f:
         reader = csv.DictReader(f)
@@ -313,11 +352,11 @@ def upgrade(path: str | Path) -> int:
         rows = list(reader)
     if header == FIELDS:
         return 0
-    if header not in (_CLI_V0, _SWEEP_V0):
+    if header not in (_CLI_V0, _SWEEP_V0, _RECORDS_V1):
         raise ValueError(f"{path}: unknown CSV header {','.join(header)}")
     out = []
     for r in rows:
-        r = dict(r)
+        r = {**_BEFORE_PLANTS, **r}
         r["method"] = r["method"].split("+")[0]
         if "stone_side_cm" not in r:
             r["stone_side_cm"] = f"{100 * float(r['size_ratio']) * _BASE_SIDE:.2f}"

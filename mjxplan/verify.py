@@ -19,6 +19,11 @@ terrain and applies the plan success test (``plan_outcome``):
   (jump; trot 2 775 instead of 2 025, with the 0.3 s start hold), +36 %; measured on the
   2-core CPU (4 such plans in one call, jump, ideal plant): 1.09 -> 1.45 s (+33 %).
 
+Robust verification (``verification_plants``, ``robust``): a candidate is rolled out on K plants
+in the same batched call, the nominal plant (or the ideal one, K = 1 only) and K - 1 samples of
+``plant.PlantRanges``, and passes when at least ``quorum`` of them (default all K) succeed; a
+candidate then stands for a plan that works on a robot the controller does not know exactly.
+
 ``make_verify_fn`` builds the jitted, vmapped batch of it (plans on one terrain, or one terrain
 per plan); callers that verify many times (the planner, the benchmarks) build it once and keep
 it. ``verify`` is the one-call convenience: it builds and compiles a fresh function each call.
@@ -97,6 +102,8 @@ class Verification:
         the ``goal_checks`` checks after the last transition (see the module docstring).
       contact_error: [] mean horizontal target-to-achieved distance over the plan (m).
       transitions: the per-transition records (``rollout.Transitions`` [T]).
+      plant_success: [] the fraction of the plants the plan was verified on that it
+        succeeded on (``robust``; 1 or 0 for one plant).
     """
 
     success: jax.Array
@@ -104,6 +111,7 @@ class Verification:
     on_goal: jax.Array
     contact_error: jax.Array
     transitions: rollout_lib.Transitions
+    plant_success: jax.Array | None = None
 
 
 def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams,
@@ -174,7 +182,51 @@ def plan_outcome(config: VerifyConfig, terrain: Terrain,
     success = jnp.all((tr.success & landed) | ~tr.active) & on_goal
     return Verification(success=success, landed=landed, on_goal=on_goal,
                         contact_error=(tr.contact_error.mean(-1) * tr.active).sum()
-                        / jnp.maximum(tr.active.sum(), 1), transitions=tr)
+                        / jnp.maximum(tr.active.sum(), 1), transitions=tr,
+                        plant_success=success.astype(jnp.float32))
+
+
+def check_plants(first: str, k: int, quorum: int | None) -> int:
+    """The quorum of robust verification on ``k`` plants (``quorum`` None: all ``k``), after
+    checking the setting; a one-line ValueError where it cannot be used."""
+    plant_lib.check_kind(first)
+    if k < 1:
+        raise ValueError(f"verification needs at least one plant, got {k}")
+    quorum = k if quorum is None else quorum
+    if not 1 <= quorum <= k:
+        raise ValueError(f"the plant quorum must be between 1 and the {k} plants, got {quorum}")
+    if first == "ideal" and k > 1:
+        raise ValueError("the ideal plant is the controller's own model and is verified alone "
+                         "(plants 1); robust verification starts from the nominal plant")
+    return quorum
+
+
+def verification_plants(robot: Robot, k: int, first: str = "nominal", seed: int = 0,
+                        ranges: plant_lib.PlantRanges = plant_lib.PlantRanges()
+                        ) -> tuple[plant_lib.Plant, jax.Array]:
+    """The ``k`` plants every candidate is verified on, and their sensing-noise keys [k]:
+    ``first`` (``nominal``, ``ideal`` for k = 1, or ``randomized``: a sample too) and k - 1
+    samples of ``ranges``, from ``seed`` (the same plants for every candidate)."""
+    check_plants(first, k, None)
+    key_plants, key_noise = jax.random.split(jax.random.key(seed))
+    many = plant_lib.batch("randomized", robot, key_plants, k, ranges)
+    if first != "randomized":
+        one = plant_lib.batch(first, robot, key_plants, 1)
+        many = one if k == 1 else jax.tree.map(
+            lambda a, b: jnp.concatenate([a, b[1:]]), one, many)
+    return many, jax.random.split(key_noise, k)
+
+
+def robust(v: Verification, k: int, quorum: int | None = None) -> Verification:
+    """Candidates' verdicts over their plants: ``v`` [C * k] holds candidate c's run on plant
+    j at ``c * k + j``; the result [C] passes where at least ``quorum`` (default k) plants
+    succeed, with ``plant_success`` the fraction that did and every other field (records,
+    contact error) from the first plant's run."""
+    quorum = k if quorum is None else quorum
+    ok = v.success.reshape(-1, k)
+    first = jax.tree.map(lambda x: x.reshape((-1, k) + x.shape[1:])[:, 0], v)
+    return first.replace(success=ok.sum(-1) >= quorum,
+                         plant_success=ok.astype(jnp.float32).mean(-1))
 
 
 #: ``fn(params, terrain or terrains [B], plans [B, T, 4, 3], num_transitions [] int32,
@@ -214,6 +266,30 @@ def make_verify_fn(robot: Robot, config: VerifyConfig,
         return batch(params, terrain, plans, num_transitions, plant, keys)
 
     return jax.jit(fn)
+
+
+def make_robust_verify_fn(robot: Robot, config: VerifyConfig, k: int, quorum: int | None = None,
+                          residual_fn: rollout_lib.ResidualFn | None = None,
+                          batched_terrain: bool = False) -> VerifyFn:
+    """The jitted robust verification of candidates on ``k`` plants each (``robust``).
+
+    Returns:
+      ``fn(params, terrain(s), plans [C, T, 4, 3], num_transitions, plants [k], keys [k])``
+      -> ``Verification`` [C]: every candidate rolled out on every plant (one batch of
+      C * k), passing where ``quorum`` (default k) succeed. ``plants``, ``keys``: e.g.
+      ``verification_plants``.
+    """
+    fn = make_verify_fn(robot, config, residual_fn, batched_terrain, batched_plant=True)
+
+    def robust_fn(params, terrain, plans, num_transitions, plants, keys):
+        c = plans.shape[0]                                  # candidate i on plant j: i * k + j
+        tile = lambda x: jnp.tile(x, (c,) + (1,) * (x.ndim - 1))
+        rep = lambda x: jnp.repeat(x, k, axis=0)
+        t = jax.tree.map(rep, terrain) if batched_terrain else terrain
+        v = fn(params, t, rep(plans), num_transitions, jax.tree.map(tile, plants), tile(keys))
+        return robust(v, k, quorum)
+
+    return jax.jit(robust_fn)
 
 
 def verify(robot: Robot, terrain: Terrain, plans: jax.Array, config: VerifyConfig,

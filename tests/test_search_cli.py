@@ -36,17 +36,22 @@ def test_every_config_field_has_a_flag_with_help():
                          "--max-rollouts", "3"])
     sc = cli.config_from_args(SearchConfig, args)
     assert sc.method == "kin" and sc.kinematics.reach_factor == 0.7 and sc.max_rollouts == 3
-    pc = cli.config_from_args(PlannerConfig, args, max_candidates=1)
+    pc = cli.config_from_args(PlannerConfig, args, max_candidates=1, plants=1)
     assert not pc.adjust and pc.max_candidates == 1
 
 
 def test_default_batching_per_backend():
-    assert cli.default_batching(100, backend="cpu") == cli.Batching(1, 1)
-    assert cli.default_batching(100, backend="gpu") == cli.Batching(100, 8)
-    assert cli.default_batching(1000, backend="gpu") == cli.Batching(128, 8)
-    assert cli.default_batching(5000, max_candidates=1, backend="gpu") == cli.Batching(1024, 1)
-    assert cli.default_batching(1, backend="gpu") == cli.Batching(1, 1)
-    assert cli.default_batching(50, batch_envs=1, backend="gpu") == cli.Batching(1, 1)
+    assert cli.default_batching(100, backend="cpu") == cli.Batching(1, 1, 1)
+    assert cli.default_batching(100, backend="gpu", plants=1) == cli.Batching(100, 8, 1)
+    assert cli.default_batching(1000, backend="gpu", plants=1) == cli.Batching(128, 8, 1)
+    assert cli.default_batching(5000, max_candidates=1, backend="gpu",
+                                plants=1) == cli.Batching(1024, 1, 1)
+    # robust verification's plants shrink the lock-step batch: a call stays 1 024 rollouts
+    assert cli.default_batching(1000, backend="gpu") == cli.Batching(8, 8, 16)
+    assert cli.default_batching(5000, max_candidates=1, backend="gpu") == cli.Batching(64, 1, 16)
+    assert cli.default_batching(1, backend="gpu") == cli.Batching(1, 1, 16)
+    assert cli.default_batching(50, batch_envs=1, backend="gpu") == cli.Batching(1, 1, 16)
+    assert cli.default_batching(50, backend="cpu", plants=4) == cli.Batching(1, 1, 4)
 
 
 def _cli(*args):
@@ -88,6 +93,9 @@ def test_cli_bad_terrain_file_one_line_error(tmp_path, content, expect):
     (["--batch-envs", "0"], "--batch-envs"),
     (["--max-rollouts", "x"], "--max-rollouts"),
     (["--t-feasible", "nan"], "--t-feasible"),
+    (["--plants", "0"], "--plants"),
+    (["--plants", "2", "--plant-quorum", "3"], "between 1 and the 2 plants"),
+    (["--plant", "perfect"], "unknown plant"),
 ])
 def test_cli_bad_arguments_one_line_error(tmp_path, args, expect):
     r = _cli(*args, "--out", str(tmp_path), "--no-adjust")

@@ -9,6 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjxplan import controller as ctrl
+from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
 from mjxplan import terrain as terrain_lib
 from mjxplan import verify as verify_lib
@@ -66,3 +68,55 @@ def test_verify_rejects_a_plan_that_ends_off_the_goal(constructed):
     v = constructed
     assert not v.success[3] and not v.on_goal[3]
     assert v.transitions.success[3].all() and v.landed[3].all()
+
+
+#: A robot the controller does not know, and much worse than the nominal one: 30 % heavier
+#: with a 4 kg payload, half the motor torque, feet on ice-like friction 0.15.
+HEAVY_WEAK_SLIPPERY = plant_lib.PlantRanges(mass_scale=(1.3, 1.3), payload=(4.0, 4.0),
+                                            torque_scale=(0.5, 0.5), friction=(0.15, 0.15))
+
+
+def test_robust_verification_rejects_a_plan_that_fails_on_one_of_its_plants(constructed,
+                                                                           stones_robot):
+    """The straight plan the ideal plant accepts (``constructed``), verified on the nominal
+    plant and a heavy, weak, slippery one in one call: it fails on the second, so robust
+    verification (all plants) rejects it, and it succeeded on half its plants."""
+    assert constructed.success[0]                                   # ideal: accepted
+    seed = next(s for s in range(200)
+                if terrain_lib.straight_plan(terrain_lib.from_seed(s)) is not None)
+    t = terrain_lib.from_seed(seed)
+    plan = terrain_lib.stone_footholds(t, jnp.asarray(terrain_lib.straight_plan(t)))
+    plants, keys = verify_lib.verification_plants(stones_robot, 2, "nominal",
+                                                  ranges=HEAVY_WEAK_SLIPPERY)
+    assert float(plants.payload[1]) == 4.0 and float(plants.payload[0]) == 0.0
+    fn = verify_lib.make_robust_verify_fn(stones_robot, verify_lib.default_verify_config("jump"),
+                                          2)
+    v = fn(ctrl.default_params(stones_robot), t, plan[None], jnp.asarray(plan.shape[0]),
+           plants, keys)
+    assert v.success.shape == (1,) and not bool(v.success[0])
+    assert float(v.plant_success[0]) == 0.5                    # the nominal plant passed it
+
+
+def test_robust_verdict_and_quorum():
+    """Candidate c on plant j at c * k + j; passes on ``quorum`` successes."""
+    ok = jnp.asarray([True, True, True, False, False, True, False, False, False])
+    v = verify_lib.Verification(success=ok, landed=jnp.zeros((9, 2), bool),
+                                on_goal=ok, contact_error=jnp.arange(9.0), transitions=None)
+    all3, two = verify_lib.robust(v, 3), verify_lib.robust(v, 3, quorum=2)
+    np.testing.assert_array_equal(all3.success, [True, False, False])
+    np.testing.assert_array_equal(two.success, [True, False, False])
+    np.testing.assert_array_equal(verify_lib.robust(v, 3, quorum=1).success, [True, True, False])
+    np.testing.assert_allclose(all3.plant_success, [1, 1 / 3, 0])
+    np.testing.assert_array_equal(all3.contact_error, [0, 3, 6])        # the first plant's
+
+
+@pytest.mark.parametrize("first,k,quorum,expect", [
+    ("nominal", 0, None, "at least one plant"),
+    ("nominal", 4, 5, "between 1 and the 4 plants"),
+    ("ideal", 4, None, "the ideal plant"),
+    ("perfect", 1, None, "unknown plant"),
+])
+def test_bad_plant_settings_are_one_line_errors(first, k, quorum, expect):
+    with pytest.raises(ValueError) as err:
+        verify_lib.check_plants(first, k, quorum)
+    assert expect in str(err.value) and "\n" not in str(err.value)

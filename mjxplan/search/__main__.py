@@ -35,8 +35,10 @@ def video(planner: Planner, terrain: terrain_lib.Terrain, footholds: np.ndarray,
     from mjxplan import video as video_lib
     vc = planner.verify_config
     rec = dataclasses.replace(vc, rollout=dataclasses.replace(vc.rollout, record_qpos=True))
+    cfg = planner.config                           # on the first of the planner's plants
+    plant, keys = verify_lib.verification_plants(planner.robot, 1, cfg.plant, cfg.plant_seed)
     v = verify_lib.verify(planner.robot, terrain, np.asarray(footholds)[None], rec,
-                          residual_fn=planner.residual_fn)
+                          residual_fn=planner.residual_fn, plant=plant, keys=keys)
     trace = np.asarray(v.transitions.qpos_trace[0])               # [T + settle, R, nq]
     cc = vc.rollout.controller
     every = max(1, int(round(1.0 / (fps * cc.replan_steps * cc.physics_dt))))
@@ -54,8 +56,12 @@ def parser() -> cli.Parser:
     p.add_argument("--terrain", help="plan on this terrain JSON file instead of a seed")
     p.add_argument("--size-ratio", type=cli.real("--size-ratio"), default=0.5,
                    help="stone side / 0.14 m for generated terrains (default %(default)s)")
-    cli.add_config_arguments(p, PlannerConfig, defaults={"max_candidates": None}, helps={
-        "max_candidates": "Default: decided by the backend (cli.default_batching)."})
+    cli.add_config_arguments(p, PlannerConfig, defaults={"max_candidates": None, "plants": None},
+                             helps={"max_candidates": "Default: decided by the backend "
+                                                      "(cli.default_batching).",
+                                    "plants": "Default: decided by the backend "
+                                              "(cli.default_batching: 1 on a CPU, "
+                                              f"{cli.ACCELERATOR_PLANTS} on an accelerator)."})
     cli.add_config_arguments(p, SearchConfig)
     p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
                    help="environments searched in lock step, their candidates verified in one "
@@ -99,7 +105,9 @@ def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchR
           f"{r.iterations} iterations, {r.verification_rollouts} verification rollouts "
           f"in {r.verification_calls} calls, {r.wall_seconds:.2f} s"
           + (f" (+ {compile_s:.1f} s compile)" if compile_s else "")
-          + f", contact error {err}", flush=True)
+          + f", contact error {err}"
+          + (f", succeeded on {r.plant_success * setting.plants:.0f} of {setting.plants} plants"
+             if r.success and setting.plants > 1 else ""), flush=True)
     if r.success:
         print("  plan (stones FL FR RL RR): " + " -> ".join(
             "(" + " ".join(str(int(x)) for x in row) + ")" for row in r.plan))
@@ -124,8 +132,13 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         csv_path = out / "results.csv"
         done = records.done_keys(csv_path) if not args.terrain else set()
+        batching = cli.default_batching(len(terrains), args.batch_envs, args.max_candidates,
+                                        plants=args.plants)
+        config = cli.config_from_args(PlannerConfig, args, max_candidates=batching.max_candidates,
+                                      plants=batching.plants)
         setting = records.Setting(args.gait, args.size_ratio, args.method, args.adjust,
-                                  args.alpha, args.beta)
+                                  args.alpha, args.beta, config.plant, config.plants,
+                                  config.quorum, search_config.kinematics_name)
         todo = []
         for seed, terrain in terrains:
             if seed is not None and setting.key(seed) in done:
@@ -133,9 +146,10 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             todo.append((seed, terrain if terrain is not None
                          else terrain_lib.from_seed(seed, ratio)))
-        batching = cli.default_batching(len(terrains), args.batch_envs, args.max_candidates)
-        config = cli.config_from_args(PlannerConfig, args,
-                                      max_candidates=batching.max_candidates)
+        print(f"verification: {config.plant} plant"
+              + (f" + {config.plants - 1} randomized (seed {config.plant_seed}), a candidate "
+                 f"passes on {config.quorum} of {config.plants}" if config.plants > 1 else "")
+              + f"; {search_config.kinematics_name} kinematic envelope", flush=True)
         cli.enable_compilation_cache()
         num_stones = (terrains[0][1].num_stones if args.terrain
                       else terrain_lib.TerrainConfig().num_stones)

@@ -8,6 +8,7 @@ import dataclasses
 
 from mjxplan import gait as gait_lib
 from mjxplan import networks
+from mjxplan import verify as verify_lib
 from mjxplan.search.kinematics import KinematicLimits
 
 METHODS = ("kin", "dyn")
@@ -33,18 +34,36 @@ class PlannerConfig:
         at once when this many candidates are pending. The entry points choose it per backend
         (``cli.default_batching``: 1 on a CPU and for one search alone, 8 in lock step on an
         accelerator).
+      plant: the simulated robot a candidate is verified on first: nominal (the paper's
+        simulator), ideal (the controller's own model, plants 1 only) or randomized.
+      plants: robust verification: each candidate is verified on this many plants in the
+        same call, the first plant and plants - 1 randomized samples (the same for every
+        candidate); the entry points choose it per backend (``cli.default_batching``).
+      plant_quorum: a candidate passes when it succeeds on this many of its plants (None:
+        all of them).
+      plant_seed: the key of the randomized plants.
     """
 
     gait: str = "jump"
     adjust: bool = True
     max_transitions: int = 8
     max_candidates: int = 1
+    plant: str = "nominal"
+    plants: int = 1
+    plant_quorum: int | None = None
+    plant_seed: int = 0
 
     def __post_init__(self):
         gait_lib.get(self.gait)
         for name in ("max_transitions", "max_candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        verify_lib.check_plants(self.plant, self.plants, self.plant_quorum)
+
+    @property
+    def quorum(self) -> int:
+        """The plants a candidate must succeed on."""
+        return self.plants if self.plant_quorum is None else self.plant_quorum
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +86,8 @@ class SearchConfig:
       n_sim: greedy simulation steps (see mjxplan.search.tree for why 5).
       t_feasible: pruning threshold on the feasibility score sigmoid(logit / 5).
       iterations_per_round: iterations between batched verification calls.
-      kinematics: the kinematic envelope (``KinematicLimits``).
+      kinematics: the kinematic envelope (``KinematicLimits``), or its name (paper or
+        compact: ``KinematicLimits.named``).
     """
 
     method: str = "dyn"
@@ -83,6 +103,8 @@ class SearchConfig:
 
     def __post_init__(self):
         check_method(self.method)
+        if isinstance(self.kinematics, str):
+            object.__setattr__(self, "kinematics", KinematicLimits.named(self.kinematics))
         for name in ("max_iterations", "iterations_per_round"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
@@ -95,3 +117,8 @@ class SearchConfig:
     def scores(self) -> bool:
         """The search runs the learned scoring (dyn pruning, or a learned heuristic term)."""
         return self.method == "dyn" or bool(self.alpha) or bool(self.beta)
+
+    @property
+    def kinematics_name(self) -> str:
+        """The kinematic envelope's name (paper or compact)."""
+        return self.kinematics.kinematics

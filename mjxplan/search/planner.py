@@ -30,6 +30,13 @@ from mjxplan.search.config import PlannerConfig, SearchConfig
 from mjxplan.search.tree import SearchResult
 
 
+def _score_sizes(configs: Sequence[SearchConfig]) -> tuple[int, ...]:
+    """The scorer's batch sizes that searches of ``configs`` use (``scoring.BUCKETS``, more
+    for the paper's envelope)."""
+    paper = any(c.scores and c.kinematics_name == "paper" for c in configs)
+    return scoring.PAPER_BUCKETS if paper else scoring.BUCKETS
+
+
 class Planner:
     """Holds the compiled pieces shared across searches (networks, scoring, verification).
 
@@ -61,21 +68,26 @@ class Planner:
     # -- compilation ------------------------------------------------------------------------
     def _compiled_verify(self, terrain: terrain_lib.Terrain, num_envs: int | None):
         """AOT-compiled verification of ``max_candidates`` plans on ``terrain`` (``num_envs``
-        None) or of ``num_envs`` x ``max_candidates`` plans on as many terrains, as
-        ``fn(terrain(s), footholds [B, T, 4, 3], num_transitions)``."""
+        None) or of ``num_envs`` x ``max_candidates`` plans on as many terrains, each on the
+        config's ``plants`` (``verify.robust``), as ``fn(terrain(s), footholds [B, T, 4, 3],
+        num_transitions)`` -> ``Verification`` [B]."""
         cfg = self.config
         batched = num_envs is not None
-        fn = verify_lib.make_verify_fn(self.robot, self.verify_config, self.residual_fn,
-                                       batched_terrain=batched)
+        fn = verify_lib.make_robust_verify_fn(self.robot, self.verify_config, cfg.plants,
+                                              cfg.quorum, self.residual_fn,
+                                              batched_terrain=batched)
         b = cfg.max_candidates * (num_envs or 1)
+        plants, keys = verify_lib.verification_plants(self.robot, cfg.plants, cfg.plant,
+                                                      cfg.plant_seed)
         if batched:
             terrain = jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[None], b, axis=0),
                                    terrain)
         plans = jnp.zeros((b, cfg.max_transitions, 4, 3), jnp.float32)
-        compiled = fn.lower(self.params, terrain, plans, jnp.zeros((), jnp.int32)).compile()
+        compiled = fn.lower(self.params, terrain, plans, jnp.zeros((), jnp.int32), plants,
+                            keys).compile()
         params = self.params
         return lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
-                                        jnp.asarray(n, jnp.int32))
+                                        jnp.asarray(n, jnp.int32), plants, keys)
 
     def _timed(self, t0: float) -> float:
         dt = time.perf_counter() - t0
@@ -117,19 +129,21 @@ class Planner:
         return sum(self.compile_many(terrain, n, configs) for n in sorted(sizes, reverse=True))
 
     def _prepared(self, configs: Sequence[SearchConfig]) -> bool:
-        """The start pose is compiled and so is the scorer where ``configs`` need it."""
-        return self._start_ready and (self._scorer is not None
-                                      or not any(c.scores for c in configs))
+        """The start pose is compiled and so is the scorer, with the batch sizes of their
+        envelopes, where ``configs`` need it."""
+        return self._start_ready and (not any(c.scores for c in configs) or (
+            self._scorer is not None and self._scorer.ready(_score_sizes(configs))))
 
     def _prepare(self, terrain: terrain_lib.Terrain, configs: Sequence[SearchConfig]) -> None:
         """The start pose's compilation and, for configs with learned scoring, the scorer."""
         if not self._start_ready:
             self.start_state(terrain)
             self._start_ready = True
-        if self._scorer is None and any(c.scores for c in configs):
-            self.load_networks(configs)
-            self._scorer = scoring.Scorer(self.robot, self.classifier, self.predictor)
-            self._scorer.compile()
+        if any(c.scores for c in configs):
+            if self._scorer is None:
+                self.load_networks(configs)
+                self._scorer = scoring.Scorer(self.robot, self.classifier, self.predictor)
+            self._scorer.compile(_score_sizes(configs))
 
     def load_networks(self, configs: Sequence[SearchConfig]) -> None:
         """Loads the shipped networks that ``configs`` need and were not given (both for
@@ -190,8 +204,7 @@ class Planner:
             return tree.Expansion(succ, h, scored)
 
         def reachable() -> bool:
-            return kinematics.kinematic_depth(graph.successors, start, goal,
-                                              self.config.max_transitions) is not None
+            return graph.depth(start, goal, self.config.max_transitions) is not None
 
         state, pos, yaw = self.start_state(terrain)
         root = tree.Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)

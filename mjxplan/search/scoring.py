@@ -102,6 +102,10 @@ def score_successors(classifier: networks.TrainedModel, predictor: networks.Trai
 #: Successor-batch sizes compiled for ``Scorer`` (a node's M successors are padded up to the
 #: next one; larger counts get their own power of two).
 BUCKETS = (16, 32, 64, 128, 256, 512, 1024)
+#: ... and, for the paper's kinematic envelope, these too: its nodes have about 1 100
+#: successors (median over the nodes of 20 terrains' searches, CPU; up to 5 368), so without
+#: them the first larger node of a search would compile inside its wall time (2.4 s each).
+PAPER_BUCKETS = BUCKETS + (2048, 4096, 8192)
 
 
 def bucket(m: int) -> int:
@@ -122,15 +126,22 @@ class Scorer:
         self.classifier, self.predictor = classifier, predictor
         kin, radius = robot.kin, robot.foot_radius
         self._fn = jax.jit(lambda c, p, *a: score_successors(c, p, kin, radius, *a))
+        self._compiled: set[int] = set()
 
-    def compile(self) -> float:
-        """Compiles every ``BUCKETS`` size; returns the seconds."""
+    def compile(self, sizes: tuple[int, ...] = BUCKETS) -> float:
+        """Compiles the batch ``sizes`` not compiled yet (``BUCKETS``, or ``PAPER_BUCKETS``);
+        returns the seconds."""
         t0 = time.perf_counter()
         f32 = np.float32
-        for m in BUCKETS:
+        for m in sorted(set(sizes) - self._compiled):
             self._fn(self.classifier, self.predictor, np.zeros(dataset.STATE_DIM, f32),
                      np.zeros(3, f32), f32(0), np.zeros((4, 3), f32), np.zeros((m, 4, 3), f32))
+            self._compiled.add(m)
         return time.perf_counter() - t0
+
+    def ready(self, sizes: tuple[int, ...]) -> bool:
+        """Every batch size of ``sizes`` is compiled."""
+        return set(sizes) <= self._compiled
 
     def __call__(self, state: np.ndarray, pos: np.ndarray, yaw: float, feet: np.ndarray,
                  targets: np.ndarray) -> dict[str, np.ndarray]:

@@ -138,7 +138,10 @@ class SearchResult:
       contact_error: mean contact error of the verified plan (m), NaN without one.
       candidates_rejected: candidate plans that failed verification.
       tree_size: nodes in the tree at the end.
-      verification: the verified plan's ``Verification``, or None.
+      verification: the verified plan's ``Verification`` (its records from the first of the
+        plants it was verified on), or None.
+      plant_success: the fraction of its plants the verified plan succeeded on (robust
+        verification, ``PlannerConfig.plants``), NaN without a plan.
     """
 
     success: bool
@@ -152,6 +155,7 @@ class SearchResult:
     candidates_rejected: int
     tree_size: int = 0
     verification: Any = None
+    plant_success: float = float("nan")
 
 
 # --------------------------------------------------------------------------------------------
@@ -329,7 +333,8 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
         yield from verify_pending()
     if found is not None:
         plan, feet, err, v = found
+        fraction = float(v.plant_success) if v.plant_success is not None else 1.0
         return SearchResult(True, plan, feet, iteration, stats["rollouts"], stats["calls"],
-                            0.0, err, stats["rejected"], len(nodes), v)
+                            0.0, err, stats["rejected"], len(nodes), v, fraction)
     return SearchResult(False, None, None, iteration, stats["rollouts"], stats["calls"],
                         0.0, float("nan"), stats["rejected"], len(nodes))
