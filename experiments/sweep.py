@@ -53,6 +53,11 @@ PAPER_TABLE2 = {("jump", 0.0, 0.0): (80, 5.27, 12.05, 270.4, 1.25),
                 ("trot", 0.4, 0.2): (52, 3.11, 13.9, 513.4, 1.16)}
 
 
+#: The plant the experiments verify on: the ideal one, as their committed results did (the
+#: realistic setting, the nominal plant with robust verification, is issue 21's).
+PLANT = "ideal"
+
+
 @dataclasses.dataclass(frozen=True)
 class Cell:
     gait: str
@@ -78,7 +83,7 @@ class Cell:
     def setting(self) -> records.Setting:
         """The cell's search setting (its records' shared fields)."""
         return records.Setting(self.gait, self.size_ratio, self.pruning, self.adjust,
-                               self.alpha, self.beta)
+                               self.alpha, self.beta, plant=PLANT)
 
 
 def row_key(row: dict) -> tuple[str, ...]:
@@ -121,10 +126,10 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
                 groups.setdefault((cell.gait, cell.adjust), []).append((cell, s))
     total = 0
     for (gait, adjust), jobs in groups.items():
-        batching = cli.default_batching(len(jobs), batch_envs, max_candidates)
+        batching = cli.default_batching(len(jobs), batch_envs, max_candidates, plants=1)
         batch = batching.batch_envs
         planner = search_lib.Planner(search_lib.PlannerConfig(
-            gait=gait, adjust=adjust, max_candidates=batching.max_candidates))
+            gait=gait, adjust=adjust, max_candidates=batching.max_candidates, plant=PLANT))
         configs = {cell: search_lib.SearchConfig(
             method=cell.pruning, alpha=cell.alpha, beta=cell.beta,
             max_iterations=max_iterations, max_rollouts=max_rollouts) for cell, _ in jobs}
