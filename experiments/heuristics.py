@@ -39,8 +39,8 @@ def _row(name: str, s) -> str:
 
 def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
     """The Table 2 layout: per gait, our grid rows (best success first), the paper's beside."""
-    rows = [r for r in records.read(csv_path)
-            if r["size_ratio"] == f"{ratio:g}" and sweep.row_key(r)[2] == method]
+    rows = [r for r in records.read(csv_path) if sweep.in_setting(r)
+            and r["size_ratio"] == f"{ratio:g}" and sweep.row_key(r)[2] == method]
     stats = sweep.summarize(rows, seeds)
     lines = [f"Stone side {100 * ratio * terrain_lib.TerrainConfig().base_side:.1f} cm, "
              f"{method}, seeds {min(seeds)}-{max(seeds)}; ours (searches per row in brackets) "

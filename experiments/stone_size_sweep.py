@@ -42,7 +42,7 @@ def cells(gaits, ratios, methods) -> list[sweep.Cell]:
 
 def report(csv_path: Path, seeds: set[int], out: Path) -> str:
     """Writes the figure and the markdown table; returns the table."""
-    rows = records.read(csv_path)
+    rows = [r for r in records.read(csv_path) if sweep.in_setting(r)]
     stats = sweep.summarize([r for r in rows if r["alpha"] == "0" and r["beta"] == "0"], seeds)
     side = {r["size_ratio"]: float(r["stone_side_cm"]) for r in rows}
     lines = ["| gait | method | stone side cm | searches | success % | verification rollouts "

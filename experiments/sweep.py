@@ -86,6 +86,13 @@ class Cell:
                                self.alpha, self.beta, plant=PLANT)
 
 
+def in_setting(row: dict) -> bool:
+    """The records row was searched in the experiments' setting (``PLANT``, one plant, the
+    compact envelope): the tables summarise those rows only, so searches of another setting in
+    the same CSV do not mix into them."""
+    return row["plant"] == PLANT and row["plants"] == "1" and row["kinematics"] == "compact"
+
+
 def row_key(row: dict) -> tuple[str, ...]:
     """The cell key (``Cell.key``) of a records row."""
     return (row["gait"], row["size_ratio"],

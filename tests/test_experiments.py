@@ -12,12 +12,14 @@ from experiments import heuristics, stone_size_sweep, sweep
 from mjxplan import records
 
 
-def _rows(path, cell, outcomes):
-    """Writes one record per (seed, success, rollouts, seconds, error cm) like sweep.run."""
+def _rows(path, cell, outcomes, plant=sweep.PLANT):
+    """Writes one record per (seed, success, rollouts, seconds, error cm) like sweep.run (on
+    ``plant``)."""
     for seed, ok, rollouts, seconds, err in outcomes:
         records.append(path, records.SearchRecord(
             seed, cell.gait, cell.size_ratio, cell.pruning, cell.adjust, cell.alpha, cell.beta,
-            ok, 3, rollouts, rollouts, seconds, float(err) if err else math.nan, device="cpu"))
+            ok, 3, rollouts, rollouts, seconds, float(err) if err else math.nan, device="cpu",
+            plant=plant))
 
 
 def test_summary_means_are_over_successful_searches(tmp_path):
@@ -37,6 +39,8 @@ def test_summary_means_are_over_successful_searches(tmp_path):
 def test_tables_from_the_csv(tmp_path):
     cell = sweep.Cell("jump", 0.5, "kin")
     _rows(tmp_path / "stone_size_sweep.csv", cell, [(0, True, 2, 1.5, "0.3")])
+    # a search of another setting in the same file stays out of the experiments' tables
+    _rows(tmp_path / "stone_size_sweep.csv", cell, [(0, False, 9, 9.0, "")], plant="nominal")
     text = stone_size_sweep.report(tmp_path / "stone_size_sweep.csv", {0}, tmp_path)
     assert "| jump | kin | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 |" in text
     h = sweep.Cell("trot", 0.5, "dyn+adjust", 0.4, 0.2)
