@@ -139,12 +139,18 @@ def neighbour_table(terrain: terrain_lib.Terrain, reach: float,
     included; with ``three_d``, those less than ``reach`` away in 3-D (the paper's rule)."""
     present = np.asarray(terrain.present)
     if three_d:
-        c = np.asarray(terrain.centers)
-        d = np.linalg.norm(c[None] - c[:, None], axis=-1)     # [i, j] |c_j - c_i|, as paper_mask
-        return [np.where(present & (d[i] < reach))[0] for i in range(len(c))]
+        within = paper_reach(np.asarray(terrain.centers), reach)
+        return [np.where(present & within[i])[0] for i in range(len(present))]
     c = np.asarray(terrain.centers)[:, :2]
     d = np.linalg.norm(c[:, None] - c[None], axis=-1)
     return [np.where(present & (d[i] <= reach))[0] for i in range(len(c))]
+
+
+def paper_reach(centers: np.ndarray, max_step: float) -> np.ndarray:
+    """[S, S] bool: stone j's centre lies less than ``max_step`` from stone i's in 3-D (the
+    paper's reach rule; ``paper_mask`` rejects the rest)."""
+    c = np.asarray(centers)
+    return np.linalg.norm(c[None] - c[:, None], axis=-1) < max_step
 
 
 def _orientation(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -222,7 +228,7 @@ def paper_depth(centers: np.ndarray, present: np.ndarray, start: tuple, goal: tu
     if min(s) < 0 or min(g) < 0:
         return None
     c = np.asarray(centers)[idx]
-    reach = (np.linalg.norm(c[None] - c[:, None], axis=-1) < max_step).astype(np.float32)
+    reach = paper_reach(c, max_step).astype(np.float32)
     xy = c[:, :2]
     valid = np.empty((n,) * 4, bool)
     for i in range(n):                              # FL on stone i; FR, RL, RR broadcast
