@@ -117,11 +117,12 @@ plants)
     > $R/reference.txt 2>&1; pack ;;
 robust_data)
   for g in ${GAITS:-jump trot}; do
-    timeout $(left) python3 -m benchmarks.collect --gait $g --transitions 143000 --num-envs 16384 \
-      --plan-length 9 --seed 0 --plant randomized --out /tmp/rdata/$g > $R/rcollect_$g.txt 2>&1
+    timeout $(left) python3 -m benchmarks.collect --gait $g --transitions ${RD_N:-143000} \
+      --num-envs ${RD_ENVS:-16384} --plan-length 9 --seed 0 --plant randomized --out /tmp/rdata/$g \
+      > $R/rcollect_$g.txt 2>&1
     pack
-    timeout $(left) python3 -m benchmarks.collect --gait $g --transitions 131072 --num-envs 16384 \
-      --plan-length 8 --seed 5 --height 0 --plant randomized --out /tmp/rpdata/$g \
+    timeout $(left) python3 -m benchmarks.collect --gait $g --transitions ${RD_PN:-131072} \
+      --num-envs ${RD_ENVS:-16384} --plan-length 8 --seed 5 --height 0 --plant randomized --out /tmp/rpdata/$g \
       > $R/rpcollect_$g.txt 2>&1
     pack
     timeout $(left) python3 -m mjxplan.train --data /tmp/rdata/$g --out $R/rck/$g \

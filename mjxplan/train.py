@@ -107,6 +107,26 @@ def roc_curve(labels: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.nd
     return fpr, tpr
 
 
+def calibration(labels: np.ndarray, probabilities: np.ndarray, bins: int = 10) -> dict[str, Any]:
+    """Reliability of predicted success probabilities, in ``bins`` equal-width bins of [0, 1].
+
+    Returns lists (JSON-ready) per non-empty bin: ``predicted`` (mean predicted probability),
+    ``observed`` (fraction that succeeded), ``count``; and ``ece``, the expected calibration
+    error (count-weighted mean of |observed - predicted|).
+    """
+    y = np.asarray(labels, bool)
+    p = np.clip(np.asarray(probabilities, np.float64), 0.0, 1.0)
+    which = np.minimum((p * bins).astype(int), bins - 1)
+    count = np.bincount(which, minlength=bins)
+    sum_p = np.bincount(which, weights=p, minlength=bins)
+    sum_y = np.bincount(which, weights=y, minlength=bins)
+    used = count > 0
+    predicted, observed = sum_p[used] / count[used], sum_y[used] / count[used]
+    ece = float((count[used] * np.abs(observed - predicted)).sum() / max(len(y), 1))
+    return {"predicted": predicted.tolist(), "observed": observed.tolist(),
+            "count": count[used].astype(int).tolist(), "ece": ece}
+
+
 def _split(arrays: dict[str, np.ndarray], n_val: int, name: str = "the dataset"):
     n = len(arrays["label"])
     if not 0 < n_val < n:
@@ -276,6 +296,7 @@ def classifier_metrics(model: networks.TrainedModel, x: np.ndarray, y: np.ndarra
     keep = np.asarray(networks.feasibility(jnp.asarray(logits))) >= threshold
     tp = (keep & y).sum()
     return {"roc_auc": roc_auc(y, logits), "accuracy": float((pred == y).mean()),
+            "calibration": calibration(y, np.asarray(networks.feasibility(jnp.asarray(logits)))),
             "threshold": threshold,
             "precision_at_threshold": float(tp / max(keep.sum(), 1)),
             "recall_at_threshold": float(tp / max(y.sum(), 1)),
@@ -360,7 +381,8 @@ def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
 
 
 def plots(out: str | Path, data: str | Path, config: TrainConfig) -> list[Path]:
-    """Loss curves and the classifier's validation ROC curve as PNGs (needs the viz extra)."""
+    """Loss curves, the classifier's validation ROC curve and its calibration (predicted
+    against observed success, from metrics.json) as PNGs (needs the viz extra)."""
     from mjxplan import viz
     out = Path(out)
     metrics = json.loads((out / "metrics.json").read_text())
@@ -371,6 +393,9 @@ def plots(out: str | Path, data: str | Path, config: TrainConfig) -> list[Path]:
         logits = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(va["features"])))[:, 0]
         fpr, tpr = roc_curve(va["label"], logits)
         paths.append(viz.roc_png(out / "roc.png", fpr, tpr, metrics["classifier"]["roc_auc"]))
+        if "calibration" in metrics["classifier"]:
+            paths.append(viz.calibration_png(out / "calibration.png",
+                                             metrics["classifier"]["calibration"]))
     return paths
 
 
@@ -454,7 +479,7 @@ def main(argv: list[str] | None = None) -> int:
         c = m["classifier"]
         print(f"  classifier: ROC AUC {c['roc_auc']:.3f}  accuracy {c['accuracy']:.3f}  "
               f"precision/recall at p>={c['threshold']}: {c['precision_at_threshold']:.3f} / "
-              f"{c['recall_at_threshold']:.3f}")
+              f"{c['recall_at_threshold']:.3f}  calibration error {c['calibration']['ece']:.3f}")
     if "predictor" in m:
         p = m["predictor"]
         for g in GROUPS:

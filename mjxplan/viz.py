@@ -237,6 +237,26 @@ def roc_png(path: str | os.PathLike, fpr: np.ndarray, tpr: np.ndarray, auc: floa
     return _save(fig, path)
 
 
+def calibration_png(path: str | os.PathLike, calibration: Mapping[str, Any]) -> Path:
+    """The classifier's reliability diagram: observed against predicted success per bin
+    (``train.calibration``), marker area by count, with the expected calibration error."""
+    fig = _new_figure((3.6, 3.4))
+    ax = fig.subplots()
+    count = np.asarray(calibration["count"], float)
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.plot(calibration["predicted"], calibration["observed"], "-", lw=1)
+    ax.scatter(calibration["predicted"], calibration["observed"],
+               s=10 + 200 * count / max(count.max(), 1), zorder=3,
+               label=f"ECE {calibration['ece']:.3f}")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("predicted success probability")
+    ax.set_ylabel("observed success fraction")
+    ax.set_title("feasibility classifier (validation)")
+    ax.legend(loc="lower right")
+    return _save(fig, path)
+
+
 def terrain_png(path: str | os.PathLike, terrain: Any, plan: np.ndarray | None = None,
                 achieved: np.ndarray | None = None, success: bool | None = None,
                 title: str = "") -> Path:
