@@ -303,6 +303,15 @@ def classifier_metrics(model: networks.TrainedModel, x: np.ndarray, y: np.ndarra
             "positive_fraction": float(y.mean()), "n": int(len(y))}
 
 
+def roc_points(model: networks.TrainedModel, x: np.ndarray, y: np.ndarray,
+               points: int = 201) -> dict[str, list[float]]:
+    """The validation ROC curve at ``points`` evenly spaced ranks (JSON-ready, for plots)."""
+    logits = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(x)))[:, 0]
+    fpr, tpr = roc_curve(y, logits)
+    pick = np.unique(np.linspace(0, len(fpr) - 1, points).round().astype(int))
+    return {"fpr": fpr[pick].tolist(), "tpr": tpr[pick].tolist()}
+
+
 GROUPS = {"orientation (quat)": dataset.QUAT, "joints (rad)": dataset.JOINTS,
           "linear velocity (m/s)": dataset.LINVEL, "angular velocity (rad/s)": dataset.ANGVEL,
           "residual (cm)": dataset.RESIDUAL}
@@ -363,6 +372,7 @@ def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
             model, hist = fit(kind, tr["features"], tr["label"], va["features"], va["label"],
                               config, on_epoch)
             m = classifier_metrics(model, va["features"], va["label"], config.threshold)
+            m["roc"] = roc_points(model, va["features"], va["label"])
             m["train"] = classifier_metrics(model, tr["features"], tr["label"], config.threshold)
         else:
             x, y = _predictor_xy(tr)
@@ -380,22 +390,20 @@ def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
     return metrics
 
 
-def plots(out: str | Path, data: str | Path, config: TrainConfig) -> list[Path]:
+def plots(out: str | Path) -> list[Path]:
     """Loss curves, the classifier's validation ROC curve and its calibration (predicted
-    against observed success, from metrics.json) as PNGs (needs the viz extra)."""
+    against observed success) as PNGs, all drawn from ``out/metrics.json`` (no data needed,
+    so networks trained elsewhere plot here; needs the viz extra)."""
     from mjxplan import viz
     out = Path(out)
     metrics = json.loads((out / "metrics.json").read_text())
     paths = [viz.loss_png(out / "loss.png", metrics["history"])]
-    if (out / "classifier").exists():
-        _, va = split_union(load_union(data)[0], config.val_transitions)
-        model = networks.load(out / "classifier", "classifier")
-        logits = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(va["features"])))[:, 0]
-        fpr, tpr = roc_curve(va["label"], logits)
-        paths.append(viz.roc_png(out / "roc.png", fpr, tpr, metrics["classifier"]["roc_auc"]))
-        if "calibration" in metrics["classifier"]:
-            paths.append(viz.calibration_png(out / "calibration.png",
-                                             metrics["classifier"]["calibration"]))
+    c = metrics.get("classifier", {})
+    if "roc" in c:
+        paths.append(viz.roc_png(out / "roc.png", np.asarray(c["roc"]["fpr"]),
+                                 np.asarray(c["roc"]["tpr"]), c["roc_auc"]))
+    if "calibration" in c:
+        paths.append(viz.calibration_png(out / "calibration.png", c["calibration"]))
     return paths
 
 
@@ -463,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         m = train(args.data, args.out, config, args.val_data, kinds, on_epoch=bars)
         if args.plots:
-            for p in plots(args.out, args.data, config):
+            for p in plots(args.out):
                 print(f"wrote {p}")
     except (dataset.DatasetError, networks.CheckpointError, ValueError) as e:
         if bars is not None:
