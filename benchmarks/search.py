@@ -5,9 +5,9 @@ BENCHMARKS.md.
     python -m benchmarks.search --seeds 0-49 --variants jump:0.5:dyn:adjust:0.2:0.4 \\
         jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0:0 jump:0.5:kin:adjust:0.2:0.4
 
-A variant is ``gait:ratio:method:adjust|noadjust:alpha:beta[:kinematics[:K[:plant]]]``
+A variant is ``gait:ratio:method:adjust|noadjust:alpha:beta[:kinematics[:K[:plant[:networks]]]]``
 (defaults: the compact envelope; K from ``cli.default_batching``, 1 on a CPU, 16 on an
-accelerator; the nominal plant), e.g. ``jump:0.5:dyn:adjust:0.2:0.4:paper:8``. Per-seed rows go to
+accelerator; the nominal plant; the randomized network set), e.g. ``jump:0.5:dyn:adjust:0.2:0.4:paper:8``. Per-seed rows go to
 ``--out/VARIANT/results.csv`` (``mjxplan.records``, the search CLI's schema: a rerun skips
 finished seeds, and the table is computed from the CSV, so it covers resumed runs too, except
 "run s", the last process's search time). Batching follows ``cli.default_batching``, as in the
@@ -32,21 +32,22 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
     variant's records over ``seeds`` and this process's search time (compilation apart)."""
     parts = text.split(":")
-    if not 6 <= len(parts) <= 9:
-        raise SystemExit(f"error: variant {text!r} is not "
-                         "gait:ratio:method:adjust|noadjust:alpha:beta[:kinematics[:K[:plant]]]")
+    if not 6 <= len(parts) <= 10:
+        raise SystemExit(f"error: variant {text!r} is not gait:ratio:method:adjust|noadjust:"
+                         "alpha:beta[:kinematics[:K[:plant[:networks]]]]")
     gait, ratio, method, adjust, alpha, beta = parts[:6]
     kinematics = parts[6] if len(parts) > 6 else "compact"
     k = int(parts[7]) if len(parts) > 7 else None
     plant = parts[8] if len(parts) > 8 else "nominal"
+    nets = parts[9] if len(parts) > 9 else "randomized"
     batching = cli.default_batching(len(seeds), batch_envs, max_candidates, plants=k)
     pc = search_lib.PlannerConfig(gait=gait, adjust=adjust == "adjust",
                                   max_candidates=batching.max_candidates, plant=plant,
-                                  plants=batching.plants)
+                                  plants=batching.plants, networks=nets)
     config = search_lib.SearchConfig(method=method, alpha=float(alpha), beta=float(beta),
                                      kinematics=kinematics)
     setting = records.Setting(gait, float(ratio), method, pc.adjust, config.alpha, config.beta,
-                              pc.plant, pc.plants, pc.quorum, config.kinematics_name)
+                              pc.plant, pc.plants, pc.quorum, config.kinematics_name, pc.networks)
     csv_path = out / "results.csv"
     done = records.done_keys(csv_path)
     todo = [s for s in seeds if setting.key(s) not in done]
@@ -79,6 +80,7 @@ def main(argv=None) -> None:
         med = lambda k, rs=res: statistics.median(getattr(r, k) for r in rs) if rs else float("nan")  # noqa: E731
         r0 = res[0] if res else None
         rows.append([text, r0.plant if r0 else "-", r0.plants if r0 else "-",
+                     r0.networks if r0 else "-",
                      r0.kinematics if r0 else "-", len(res),
                      f"{100 * len(ok) / max(len(res), 1):.0f}",
                      f"{statistics.mean(r.verification_rollouts for r in res):.2f}",
@@ -90,13 +92,14 @@ def main(argv=None) -> None:
         print(rows[-1], flush=True)
     print(common.append(
         "Search (the library's Planner over seeds)",
-        ["variant", "plant", "plants K", "kinematics", "seeds", "success %",
+        ["variant", "plant", "plants K", "networks", "kinematics", "seeds", "success %",
          "verification rollouts (mean)", "iterations (median)", "wall s (median, compile apart)",
          "sum of per-seed wall s", "run s (compile apart)", "process s (incl. compile)",
          "contact err cm (mean, found plans)", "iterations (mean, found plans)"], rows,
         notes=f"Seeds {args.seeds}; variant gait:ratio:method:adjust:alpha:beta[:kinematics"
-              "[:K[:plant]]]; plants: mjxplan/plant.py (a candidate passes on all K: the plant "
-              "named and K - 1 randomized samples); shipped checkpoints; batch-envs "
+              "[:K[:plant[:networks]]]]; plants: mjxplan/plant.py (a candidate passes on all K: "
+              "the plant named and K - 1 randomized samples); networks: the shipped set named "
+              "(mjxplan/networks.py NETWORK_SETS) or a train --out directory; batch-envs "
               f"{args.batch_envs or 'default (cli.default_batching)'}; max-candidates "
               f"{args.max_candidates or 'default (cli.default_batching)'}"
               "; run s: the whole process's search time without compilation (seeds run in "

@@ -56,6 +56,8 @@ PAPER_TABLE2 = {("jump", 0.0, 0.0): (80, 5.27, 12.05, 270.4, 1.25),
 #: The plant the experiments verify on: the ideal one, as their committed results did (the
 #: realistic setting, the nominal plant with robust verification, is issue 21's).
 PLANT = "ideal"
+#: ... with the networks trained on the ideal plant (``networks.NETWORK_SETS``).
+NETWORKS = "ideal"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,14 +85,15 @@ class Cell:
     def setting(self) -> records.Setting:
         """The cell's search setting (its records' shared fields)."""
         return records.Setting(self.gait, self.size_ratio, self.pruning, self.adjust,
-                               self.alpha, self.beta, plant=PLANT)
+                               self.alpha, self.beta, plant=PLANT, networks=NETWORKS)
 
 
 def in_setting(row: dict) -> bool:
     """The records row was searched in the experiments' setting (``PLANT``, one plant, the
-    compact envelope): the tables summarise those rows only, so searches of another setting in
+    compact envelope, ``NETWORKS``): the tables summarise those rows only, so searches of another setting in
     the same CSV do not mix into them."""
-    return row["plant"] == PLANT and row["plants"] == "1" and row["kinematics"] == "compact"
+    return (row["plant"] == PLANT and row["plants"] == "1" and row["kinematics"] == "compact"
+            and row["networks"] == NETWORKS)
 
 
 def row_key(row: dict) -> tuple[str, ...]:
@@ -136,7 +139,8 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
         batching = cli.default_batching(len(jobs), batch_envs, max_candidates, plants=1)
         batch = batching.batch_envs
         planner = search_lib.Planner(search_lib.PlannerConfig(
-            gait=gait, adjust=adjust, max_candidates=batching.max_candidates, plant=PLANT))
+            gait=gait, adjust=adjust, max_candidates=batching.max_candidates, plant=PLANT,
+            networks=NETWORKS))
         configs = {cell: search_lib.SearchConfig(
             method=cell.pruning, alpha=cell.alpha, beta=cell.beta,
             max_iterations=max_iterations, max_rollouts=max_rollouts) for cell, _ in jobs}

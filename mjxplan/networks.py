@@ -285,13 +285,37 @@ def load(path: str | Path, kind: str | None = None) -> TrainedModel:
                         y_mean=tree["y_mean"], y_std=tree["y_std"], config=config)
 
 
-def default_checkpoint(gait: str, kind: str) -> Path:
-    """The shipped checkpoint of ``gait`` and ``kind`` (``assets/checkpoints/GAIT/KIND``)."""
-    return robot_lib.assets_dir() / "checkpoints" / gait / kind
+#: The shipped network sets: ``randomized`` (the default, trained on randomized plants,
+#: ``assets/checkpoints/GAIT``) and ``ideal`` (trained on the ideal plant, the networks of the
+#: results before plants, ``assets/checkpoints/ideal/GAIT``).
+NETWORK_SETS = ("randomized", "ideal")
 
 
-def load_default(gait: str, kind: str) -> TrainedModel:
-    path = default_checkpoint(gait, kind)
+def default_checkpoint(gait: str, kind: str, networks: str = "randomized") -> Path:
+    """The checkpoint of ``gait`` and ``kind`` in the network set ``networks``: a shipped set
+    (``NETWORK_SETS``) or a directory written by ``python -m mjxplan.train --out DIR``
+    (``DIR/KIND``)."""
+    root = robot_lib.assets_dir() / "checkpoints"
+    if networks == "randomized":
+        return root / gait / kind
+    if networks in NETWORK_SETS:
+        return root / networks / gait / kind
+    return Path(networks) / kind
+
+
+def load_default(gait: str, kind: str, networks: str = "randomized") -> TrainedModel:
+    """``load`` of ``default_checkpoint``; a checkpoint of another gait is refused.
+
+    Raises:
+      CheckpointError: missing, damaged, mismatched, or trained on another gait.
+    """
+    path = default_checkpoint(gait, kind, networks)
     if not path.exists():
-        raise CheckpointError(f"no shipped {kind} checkpoint for gait {gait!r} ({path})")
+        where = (f"shipped {networks!r} set" if networks in NETWORK_SETS
+                 else f"network directory {networks!r}")
+        raise CheckpointError(f"no {kind} checkpoint for gait {gait!r} in the {where} ({path})")
+    trained_on = read_meta(path).get("gait")
+    if trained_on not in (None, gait):
+        raise CheckpointError(f"checkpoint {path} was trained on the {trained_on}, not the "
+                              f"{gait}")
     return load(path, kind)

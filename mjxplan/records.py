@@ -13,7 +13,8 @@ twice (overlapping processes) counts once: ``unique`` keeps the first.
 
 Files written before this schema (the experiments' CSVs with method labels like
 ``dyn+adjust`` and no plan or commit; the files written before plants, whose searches all
-verified on the ideal plant, one plant, in the compact envelope) are converted once by
+verified on the ideal plant, one plant, in the compact envelope; the files written before
+network sets, whose searches used the networks trained on the ideal plant) are converted by
 ``python -m mjxplan.records upgrade FILE.csv ...``.
 """
 
@@ -38,14 +39,18 @@ import numpy as np
 from mjxplan import terrain as terrain_lib
 
 FIELDS = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
-          "beta", "plant", "plants", "plant_quorum", "kinematics", "success", "iterations",
+          "beta", "plant", "plants", "plant_quorum", "kinematics", "networks", "success",
+          "iterations",
           "verification_rollouts", "verification_calls", "wall_seconds", "contact_error_cm",
           "plant_success", "plan", "device", "commit")
 #: The fields that identify a search setting and seed: a rerun skips a row's key.
 KEY_FIELDS = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta", "plant",
-              "plants", "plant_quorum", "kinematics")
-#: What the files written before plants existed searched with (``upgrade`` fills it in).
-_BEFORE_PLANTS = {"plant": "ideal", "plants": "1", "plant_quorum": "1", "kinematics": "compact"}
+              "plants", "plant_quorum", "kinematics", "networks")
+#: What the files of earlier schemas searched with (``upgrade`` fills it in): before plants,
+#: the ideal plant, one plant, the compact envelope; before network sets, the networks
+#: trained on the ideal plant.
+_EARLIER = {"plant": "ideal", "plants": "1", "plant_quorum": "1", "kinematics": "compact",
+            "networks": "ideal"}
 PLAN_SCHEMA = "mjxplan.plan/1"
 _BASE_SIDE = terrain_lib.TerrainConfig().base_side       # m, the side of a ratio-1 stone
 
@@ -69,6 +74,7 @@ class Setting:
       plants, plant_quorum: robust verification: plants per candidate and how many must
         succeed.
       kinematics: the kinematic envelope's name (paper or compact).
+      networks: the network set (``PlannerConfig.networks``).
     """
 
     gait: str
@@ -81,6 +87,7 @@ class Setting:
     plants: int = 1
     plant_quorum: int = 1
     kinematics: str = "compact"
+    networks: str = "randomized"
 
     def key(self, env_seed: int | None) -> tuple[str, ...]:
         """The resume key of this setting on ``env_seed``."""
@@ -106,7 +113,7 @@ class SearchRecord:
       method: kin or dyn (pruning).
       adjust: learned target adjustment in verification.
       alpha, beta: heuristic weights.
-      plant, plants, plant_quorum, kinematics: see ``Setting``.
+      plant, plants, plant_quorum, kinematics, networks: see ``Setting``.
       success: a verified plan was found.
       iterations, verification_rollouts, verification_calls: the search's counts (a rollout
         is one candidate, whatever its number of plants).
@@ -140,12 +147,14 @@ class SearchRecord:
     plant_quorum: int = 1
     kinematics: str = "compact"
     plant_success: float = math.nan
+    networks: str = "randomized"
 
     @classmethod
     def from_result(cls, result, env_seed: int | None, gait: str, size_ratio: float,
                     method: str, adjust: bool, alpha: float, beta: float,
                     plant: str = "nominal", plants: int = 1, plant_quorum: int = 1,
-                    kinematics: str = "compact", device: str | None = None) -> "SearchRecord":
+                    kinematics: str = "compact", networks: str = "randomized",
+                    device: str | None = None) -> "SearchRecord":
         """The record of a ``search.SearchResult``."""
         return cls(env_seed, gait, float(size_ratio), method, bool(adjust), float(alpha),
                    float(beta), bool(result.success), int(result.iterations),
@@ -154,7 +163,7 @@ class SearchRecord:
                    None if result.plan is None else np.asarray(result.plan).tolist(),
                    device_kind() if device is None else device, commit(), plant, int(plants),
                    int(plant_quorum), kinematics,
-                   float(getattr(result, "plant_success", math.nan)))
+                   float(getattr(result, "plant_success", math.nan)), networks)
 
     @property
     def label(self) -> str:
@@ -164,9 +173,9 @@ class SearchRecord:
     def row(self) -> list[str]:
         """The CSV row (``FIELDS`` order)."""
         err, frac = self.contact_error_cm, self.plant_success
-        seed, gait, ratio, method, adjust, alpha, beta, plant, k, q, kin = self.key()
+        seed, gait, ratio, method, adjust, alpha, beta, plant, k, q, kin, nets = self.key()
         return [seed, gait, ratio, f"{100 * self.size_ratio * _BASE_SIDE:.2f}", method,
-                adjust, alpha, beta, plant, k, q, kin, str(int(self.success)),
+                adjust, alpha, beta, plant, k, q, kin, nets, str(int(self.success)),
                 str(self.iterations), str(self.verification_rollouts),
                 str(self.verification_calls), f"{self.wall_seconds:.3f}",
                 "" if math.isnan(err) else f"{err:.3f}",
@@ -185,22 +194,24 @@ class SearchRecord:
                    json.loads(row["plan"]) if row.get("plan") else None,
                    row.get("device", ""), row.get("commit", ""), row["plant"],
                    int(row["plants"]), int(row["plant_quorum"]), row["kinematics"],
-                   float(row["plant_success"]) if row["plant_success"] else math.nan)
+                   float(row["plant_success"]) if row["plant_success"] else math.nan,
+                   row["networks"])
 
     def key(self) -> tuple[str, ...]:
         """The resume key (``KEY_FIELDS`` as written)."""
         return key(self.env_seed, self.gait, self.size_ratio, self.method, self.adjust,
                    self.alpha, self.beta, self.plant, self.plants, self.plant_quorum,
-                   self.kinematics)
+                   self.kinematics, self.networks)
 
 
 def key(env_seed: int | None, gait: str, size_ratio: float, method: str, adjust: bool,
         alpha: float, beta: float, plant: str = "nominal", plants: int = 1,
-        plant_quorum: int = 1, kinematics: str = "compact") -> tuple[str, ...]:
+        plant_quorum: int = 1, kinematics: str = "compact",
+        networks: str = "randomized") -> tuple[str, ...]:
     """The resume key of a search setting and seed, as its CSV row writes it."""
     return ("" if env_seed is None else str(env_seed), gait, f"{float(size_ratio):g}", method,
             str(bool(adjust)), f"{float(alpha):g}", f"{float(beta):g}", plant, str(int(plants)),
-            str(int(plant_quorum)), kinematics)
+            str(int(plant_quorum)), kinematics, networks)
 
 
 def key_of(row: dict[str, str]) -> tuple[str, ...]:
@@ -337,13 +348,15 @@ _SWEEP_V0 = ("gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
 _RECORDS_V1 = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
                "beta", "success", "iterations", "verification_rollouts", "verification_calls",
                "wall_seconds", "contact_error_cm", "plan", "device", "commit")
+#: The schema before network sets (every search used the networks trained on the ideal plant).
+_RECORDS_V2 = tuple(f for f in FIELDS if f != "networks")
 
 
 def upgrade(path: str | Path) -> int:
     """Rewrites a CSV of an earlier schema in this one (method labels "dyn+adjust" become
-    method "dyn" with adjust True; the setting fields added with plants get what those
-    searches ran with: the ideal plant, one plant, the compact envelope; other missing fields
-    empty); returns the rows converted (0 for a file already in this schema). A file of an
+    method "dyn" with adjust True; the setting fields added since get what those searches
+    ran with: the ideal plant, one plant, the compact envelope, the networks trained on the
+    ideal plant; other missing fields empty); returns the rows converted (0 for a file already in this schema). A file of an
     unknown header is a one-line ValueError."""
     path = Path(path)
     with path.open() as f:
@@ -352,11 +365,11 @@ def upgrade(path: str | Path) -> int:
         rows = list(reader)
     if header == FIELDS:
         return 0
-    if header not in (_CLI_V0, _SWEEP_V0, _RECORDS_V1):
+    if header not in (_CLI_V0, _SWEEP_V0, _RECORDS_V1, _RECORDS_V2):
         raise ValueError(f"{path}: unknown CSV header {','.join(header)}")
     out = []
     for r in rows:
-        r = {**_BEFORE_PLANTS, **r}
+        r = {**_EARLIER, **r}
         r["method"] = r["method"].split("+")[0]
         if "stone_side_cm" not in r:
             r["stone_side_cm"] = f"{100 * float(r['size_ratio']) * _BASE_SIDE:.2f}"

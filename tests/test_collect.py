@@ -221,6 +221,19 @@ def test_training_writes_checkpoints_and_metrics(trained):
                                res_bumpy, atol=1e-6)
 
 
+def test_metrics_hold_calibration_and_roc_and_plot_alone(trained):
+    """metrics.json carries the validation calibration and ROC points, so ``train.plots``
+    draws from it without the data (networks trained on another machine plot here)."""
+    out, m = trained
+    c = m["classifier"]
+    assert sum(c["calibration"]["count"]) == m["val_transitions"]
+    assert 0.0 <= c["calibration"]["ece"] <= 1.0
+    assert c["roc"]["fpr"][0] == 0.0 and c["roc"]["tpr"][-1] == 1.0
+    pytest.importorskip("matplotlib")
+    names = {p.name for p in train.plots(out)}
+    assert names == {"loss.png", "roc.png", "calibration.png"}
+
+
 def test_training_on_a_union_of_datasets(collected, tmp_path):
     cfg = train.TrainConfig(epochs=1, batch_size=4, val_transitions=4)
     n = len(dataset.load(collected / "full")[0]["label"])
@@ -256,6 +269,25 @@ def test_checkpoint_errors_are_one_line(trained, tmp_path):
     with pytest.raises(networks.CheckpointError) as e:
         networks.load(broken)
     assert "\n" not in str(e.value)
+
+
+def test_network_sets_by_name_or_directory(trained, tmp_path):
+    """A train --out directory is a network set; a checkpoint of another gait, or a set
+    without the network, is a one-line CheckpointError; both shipped sets exist."""
+    out, _ = trained
+    assert networks.default_checkpoint("jump", "classifier", str(out)) == out / "classifier"
+    networks.load_default("jump", "predictor", str(out))
+    for gait, where, expect in (("trot", out, "trained on the jump"),
+                                ("jump", tmp_path, "no classifier checkpoint")):
+        with pytest.raises(networks.CheckpointError, match=expect) as e:
+            networks.load_default(gait, "classifier", str(where))
+        assert "\n" not in str(e.value)
+    for name in networks.NETWORK_SETS:
+        for gait in ("jump", "trot"):
+            assert networks.read_meta(networks.default_checkpoint(gait, "classifier", name))[
+                "gait"] == gait
+    assert (networks.default_checkpoint("jump", "classifier", "ideal")
+            != networks.default_checkpoint("jump", "classifier"))
 
 
 def test_roc_auc():

@@ -25,12 +25,13 @@ def _record(seed=3, ok=True, **kw):
 def test_a_record_round_trips_through_its_row(tmp_path):
     path = tmp_path / "r.csv"
     robust = dict(plant="nominal", plants=16, plant_quorum=15, kinematics="paper",
-                  plant_success=0.9375)
+                  plant_success=0.9375, networks="ideal")
     for r in (_record(**robust), _record(seed=4, ok=False)):
         records.append(path, r)
     back = records.records(path)
     assert back[0] == _record(**robust)
     assert math.isnan(back[1].plant_success) and back[1].plants == 1
+    assert back[1].networks == "randomized"
     assert back[1].env_seed == 4 and not back[1].success and math.isnan(back[1].contact_error_cm)
     assert back[0].label == "dyn+adjust"
     with path.open() as f:
@@ -38,15 +39,16 @@ def test_a_record_round_trips_through_its_row(tmp_path):
     assert records.done_keys(path) == {_record(**robust).key(), _record(seed=4).key()}
     assert records.key(3, "jump", 0.5, "dyn", True, 0.2, 0.4) == _record().key()
     assert records.key(3, "jump", 0.5, "dyn", True, 0.2, 0.4, "nominal", 16, 15,
-                       "paper") == _record(**robust).key() != _record().key()
+                       "paper", "ideal") == _record(**robust).key() != _record().key()
 
 
 def test_from_result_records_the_outcome():
     res = SearchResult(True, np.array([[5, 6, 7, 8]]), np.zeros((1, 4, 3)), 7, 3, 2, 0.5,
                        0.0042, 2, plant_success=0.75)
     r = records.SearchRecord.from_result(res, 9, "trot", 0.7, "kin", False, 0, 0, "nominal", 4,
-                                         3, "paper", device="x")
+                                         3, "paper", "runs/mine", device="x")
     assert r.plan == [[5, 6, 7, 8]] and math.isclose(r.contact_error_cm, 0.42)
+    assert r.networks == "runs/mine"
     assert (r.plants, r.plant_quorum, r.kinematics, r.plant_success) == (4, 3, "paper", 0.75)
     assert r.device == "x" and r.commit == records.commit()
     doc = records.plan_json(res, {"stones": []}, {"env_seed": 9})
@@ -97,9 +99,16 @@ def test_earlier_files_convert_once(tmp_path, capsys):
         "verification_rollouts,verification_calls,wall_seconds,contact_error_cm,plan,device,"
         "commit\n5,jump,0.5,7.00,dyn,True,0.2,0.4,1,9,1,1,0.4,0.21,\"[[1, 2, 3, 4]]\",cpu,"
         "abc\n")
+    before_networks = tmp_path / "v2.csv"         # the schema before network sets
+    before_networks.write_text(
+        "env_seed,gait,size_ratio,stone_side_cm,method,adjust,alpha,beta,plant,plants,"
+        "plant_quorum,kinematics,success,iterations,verification_rollouts,verification_calls,"
+        "wall_seconds,contact_error_cm,plant_success,plan,device,commit\n"
+        "6,jump,0.5,7.00,dyn,True,0.2,0.4,nominal,8,8,paper,0,24,24,24,90.0,,,,cpu,def\n")
     with pytest.raises(ValueError, match="python -m mjxplan.records upgrade"):
         records.read(sweep_v0)
-    assert records.main(["upgrade", str(sweep_v0), str(cli_v0), str(before_plants)]) == 0
+    assert records.main(["upgrade", str(sweep_v0), str(cli_v0), str(before_plants),
+                         str(before_networks)]) == 0
     a, = records.records(sweep_v0)
     assert (a.method, a.adjust, a.env_seed, a.plan) == ("dyn", True, 3, None)
     # searches before plants verified on the ideal plant alone, in the compact envelope
@@ -107,6 +116,11 @@ def test_earlier_files_convert_once(tmp_path, capsys):
     c, = records.records(before_plants)
     assert (c.plan, c.commit, c.plant, c.plants) == ([[1, 2, 3, 4]], "abc", "ideal", 1)
     assert math.isnan(c.plant_success)
+    # every search before network sets used the networks trained on the ideal plant
+    assert a.networks == c.networks == "ideal"
+    d, = records.records(before_networks)
+    assert (d.plant, d.plants, d.kinematics, d.networks, d.success) == ("nominal", 8, "paper",
+                                                                        "ideal", False)
     b, = records.records(cli_v0)
     assert b.method == "kin" and not b.success and b.size_ratio == 0.7
     assert records.upgrade(cli_v0) == 0                       # already converted

@@ -65,3 +65,18 @@ def test_training_shows_a_progress_bar_not_epoch_lines(synthetic, tmp_path, caps
         assert f"{epochs}/{epochs}" in err
     assert "val acc=" in err and "train=" in err
     assert (tmp_path / "run" / "classifier").is_dir() and (tmp_path / "run" / "predictor").is_dir()
+
+
+def test_calibration_bins_and_error():
+    """Two bins hold the predictions: 0.15 (observed 1 of 4) and 0.85 (3 of 4)."""
+    p = np.array([0.1, 0.2, 0.1, 0.2, 0.8, 0.9, 0.8, 0.9])
+    y = np.array([1, 0, 0, 0, 1, 1, 1, 0], bool)
+    c = train.calibration(y, p, bins=10)
+    np.testing.assert_allclose(c["predicted"], [0.1, 0.2, 0.8, 0.9])
+    np.testing.assert_allclose(c["observed"], [0.5, 0.0, 1.0, 0.5])
+    assert c["count"] == [2, 2, 2, 2]
+    np.testing.assert_allclose(c["ece"], (0.4 + 0.2 + 0.2 + 0.4) / 4)
+    coarse = train.calibration(y, p, bins=2)
+    np.testing.assert_allclose(coarse["observed"], [0.25, 0.75])
+    np.testing.assert_allclose(coarse["ece"], 0.1)
+    assert train.calibration(np.ones(3, bool), np.ones(3))["count"] == [3]    # p = 1: last bin

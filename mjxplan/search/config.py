@@ -42,6 +42,9 @@ class PlannerConfig:
       plant_quorum: a candidate passes when it succeeds on this many of its plants (None:
         all of them).
       plant_seed: the key of the randomized plants.
+      networks: the classifier and predictor: a shipped set (randomized, trained on
+        randomized plants; ideal, trained on the ideal plant) or a directory of
+        ``python -m mjxplan.train --out``.
     """
 
     gait: str = "jump"
@@ -52,6 +55,7 @@ class PlannerConfig:
     plants: int = 1
     plant_quorum: int | None = None
     plant_seed: int = 0
+    networks: str = "randomized"
 
     def __post_init__(self):
         gait_lib.get(self.gait)

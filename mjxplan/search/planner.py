@@ -42,7 +42,7 @@ class Planner:
 
     Args:
       config: what is compiled.
-      classifier, predictor: the networks (default: the shipped checkpoints of the gait,
+      classifier, predictor: the networks (default: those of ``config.networks`` for the gait,
         loaded when first needed: the predictor for the adjustment, both for learned scoring).
       num_stones: stones per terrain (the MJX scene's size).
     """
@@ -53,7 +53,7 @@ class Planner:
         self.config = config
         self.robot = robot_lib.load(num_stones=num_stones)
         if config.adjust and predictor is None:
-            predictor = networks.load_default(config.gait, "predictor")
+            predictor = networks.load_default(config.gait, "predictor", config.networks)
         self.classifier, self.predictor = classifier, predictor
         self.verify_config = verify_lib.default_verify_config(config.gait)
         self.residual_fn = networks.adjustment_fn(predictor) if config.adjust else None
@@ -151,8 +151,10 @@ class Planner:
         Searches load them when first needed; an entry point calls this to fail early."""
         if any(c.scores for c in configs):
             self.classifier = (self.classifier
-                               or networks.load_default(self.config.gait, "classifier"))
-            self.predictor = self.predictor or networks.load_default(self.config.gait, "predictor")
+                               or networks.load_default(self.config.gait, "classifier",
+                                                        self.config.networks))
+            self.predictor = self.predictor or networks.load_default(
+                self.config.gait, "predictor", self.config.networks)
 
     # -- one search's pieces ----------------------------------------------------------------
     def start_state(self, terrain: terrain_lib.Terrain) -> tuple[np.ndarray, np.ndarray, float]:
