@@ -296,7 +296,9 @@ def classifier_metrics(model: networks.TrainedModel, x: np.ndarray, y: np.ndarra
     keep = np.asarray(networks.feasibility(jnp.asarray(logits))) >= threshold
     tp = (keep & y).sum()
     return {"roc_auc": roc_auc(y, logits), "accuracy": float((pred == y).mean()),
-            "calibration": calibration(y, np.asarray(networks.feasibility(jnp.asarray(logits)))),
+            # the classifier's success probability sigmoid(logit), not the paper's tempered
+            # score sigmoid(logit / 5) that pruning thresholds
+            "calibration": calibration(y, 1.0 / (1.0 + np.exp(-logits.astype(np.float64)))),
             "threshold": threshold,
             "precision_at_threshold": float(tp / max(keep.sum(), 1)),
             "recall_at_threshold": float(tp / max(y.sum(), 1)),

@@ -250,7 +250,7 @@ def calibration_png(path: str | os.PathLike, calibration: Mapping[str, Any]) -> 
                label=f"ECE {calibration['ece']:.3f}")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
-    ax.set_xlabel("predicted success probability")
+    ax.set_xlabel("predicted success probability sigmoid(logit)")
     ax.set_ylabel("observed success fraction")
     ax.set_title("feasibility classifier (validation)")
     ax.legend(loc="lower right")

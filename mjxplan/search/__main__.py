@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"verification: {config.plant} plant"
               + (f" + {config.plants - 1} randomized (seed {config.plant_seed}), a candidate "
                  f"passes on {config.quorum} of {config.plants}" if config.plants > 1 else "")
-              + f"; {search_config.kinematics_name} kinematic envelope", flush=True)
+              + f"; {search_config.kinematics_name} kinematic envelope; {config.networks} "
+                "networks", flush=True)
         cli.enable_compilation_cache()
         num_stones = (terrains[0][1].num_stones if args.terrain
                       else terrain_lib.TerrainConfig().num_stones)
