@@ -13,7 +13,8 @@ Sections (each appends its table to BENCHMARKS.md):
   compile apart; the ratio.
 - adjustment: the plans of search result CSVs (``--plans``, the search CLI's results.csv
   format) verified on their terrains without and with the learned target adjustment, same
-  plans, one run: success and contact error over each plan's own transitions.
+  plans, one run, on ``--adjust-plant`` (default nominal): success and contact error over
+  each plan's own transitions.
 - reference: per gait and stone ratio, the share of seeds (among ``--seeds``) with a
   straight-ahead plan (``terrain.straight_plan``) on which ``verify`` accepts it.
 """
@@ -146,7 +147,9 @@ def reference(n_seeds: int, plants: list[str], gaits=("jump", "trot"), ratios=RA
                               "steps one column (0.18 m) per transition."))
 
 
-def adjustment(csv_paths: list[str], checkpoints: str | None) -> None:
+def adjustment(csv_paths: list[str], checkpoints: str | None, plant: str = "nominal") -> None:
+    """The adjustment section on the ``plant`` (``_plants``: randomized, each plan its own
+    sample; noise keys from seed 8)."""
     from pathlib import Path
 
     from mjxplan import networks, records
@@ -168,21 +171,26 @@ def adjustment(csv_paths: list[str], checkpoints: str | None) -> None:
         model = networks.load(Path(checkpoints) / gait / "predictor" if checkpoints
                               else networks.default_checkpoint(gait, "predictor"), "predictor")
         cfg = verify_lib.default_verify_config(gait)
+        plants = _plants(stones, plant, len(found))
+        keys = jax.random.split(jax.random.key(8), len(found))
         for name, fn in (("off", None), ("on", networks.adjustment_fn(model))):
             v = jax.tree.map(np.asarray, verify_lib.verify(stones, tb, feet, cfg,
-                                                             residual_fn=fn))
+                                                             residual_fn=fn, plant=plants,
+                                                             keys=keys))
             err = 100 * v.transitions.contact_error.mean(-1)[own]          # per transition
-            rows.append([gait, f"{ratio:g}", name, len(found), f"{100 * v.success.mean():.0f}",
+            rows.append([gait, plant, f"{ratio:g}", name, len(found),
+                         f"{100 * v.success.mean():.0f}",
                          f"{err.mean():.3f}", f"{np.median(err):.3f}",
                          f"{np.percentile(err, 95):.3f}"])
             print(rows[-1], flush=True)
     print(common.append("Learned target adjustment on stepping stones (search plans, off vs on)",
-                        ["gait", "ratio", "adjustment", "plans", "accepted %",
+                        ["gait", "plant", "ratio", "adjustment", "plans", "accepted %",
                          "contact err mean cm", "median cm", "p95 cm"], rows,
                         notes="Plans: the found plans of " + ", ".join(csv_paths) + "; each "
                               "verified on its own terrain; error over each plan's own "
                               "transitions; predictor checkpoints: "
-                              + (checkpoints or "shipped (assets/checkpoints)") + "."))
+                              + (checkpoints or "shipped (assets/checkpoints)") + "; plants: "
+                              "mjxplan/plant.py (randomized: each plan its own sample)."))
 
 
 def main(argv=None) -> None:
@@ -203,6 +211,9 @@ def main(argv=None) -> None:
         help="adjustment section: search result CSVs whose found plans are verified")
     p.add_argument("--checkpoints", help="adjustment section: directory with GAIT/predictor "
                                          "checkpoints (default: the shipped ones)")
+    p.add_argument("--adjust-plant", default="nominal",
+                   help="adjustment section: the plant the plans are verified on (default "
+                        "%(default)s)")
     args = p.parse_args(argv)
     sections = args.sections.split(",")
     if "physics" in sections:
@@ -222,7 +233,10 @@ def main(argv=None) -> None:
             p.error(str(e))
         reference(args.seeds, plants, gaits, ratios)
     if "adjustment" in sections:
-        adjustment(args.plans, args.checkpoints)
+        kind = args.adjust_plant
+        if kind not in PLANTS:
+            p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {kind!r}")
+        adjustment(args.plans, args.checkpoints, kind)
 
 
 if __name__ == "__main__":
