@@ -21,32 +21,38 @@ def main(argv=None) -> None:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--plan-length", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--height", type=float, default=None,
-                   help="plan distribution: target heights (default: the gait's)")
+    for f in dataclasses.fields(collect.PlanDistribution):
+        p.add_argument("--" + f.name.replace("_", "-"), type=float, default=None,
+                       help=f"plan distribution: {f.name} (default: the gait's)")
     p.add_argument("--plant", default=collect.CollectConfig().plant,
                    choices=plant_lib.KINDS)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     plans = collect.default_plans(args.gait)
-    if args.height is not None:
-        plans = dataclasses.replace(plans, height=args.height)
+    plans = dataclasses.replace(plans, **{f.name: getattr(args, f.name)
+                                          for f in dataclasses.fields(collect.PlanDistribution)
+                                          if getattr(args, f.name) is not None})
     cfg = collect.CollectConfig(gait=args.gait, transitions=args.transitions,
                                 num_envs=args.num_envs, plan_length=args.plan_length,
                                 seed=args.seed, plans=plans, plant=args.plant)
     s = collect.collect(cfg, args.out, progress=False)
     err = s["contact_error_cm"]
-    row = [args.gait, args.plant, f"{plans.height:g}", f"{s['transitions']:,}", args.num_envs, args.plan_length,
+    ranges = (f"{plans.forward_min:g}..{plans.forward_max:g} / {plans.lateral:g} / "
+              f"{plans.perturbation:g} / {plans.height:g}")
+    row = [args.gait, args.plant, ranges, f"{s['transitions']:,}", args.num_envs, args.plan_length,
            s["new_shards"], f"{s['transitions_per_second']:,.0f}", f"{s['run_seconds']:.1f}",
            f"{s['compile_seconds']:.1f}", f"{s['wall_seconds']:.1f}",
            f"{100 * s['positive_fraction']:.1f}", f"{100 * s['reset_fraction']:.1f}",
            f"{err['mean']:.2f} / {err['median']:.2f}", s["devices"]]
     print(common.append("Flat-ground data collection (python -m mjxplan.collect)",
-                        ["gait", "plant", "target heights m", "transitions", "envs", "plan length", "shards",
+                        ["gait", "plant", "forward / lateral / perturbation / height m",
+                         "transitions", "envs", "plan length", "shards",
                          "transitions/s (compile apart)", "run s", "compile s", "wall s",
                          "positive %", "reset %", "contact err cm mean / median (positive)",
                          "devices"], [row],
-                        notes="Default plan distribution (mjxplan/collect.py) but for the "
-                              "target heights named; plants: mjxplan/plant.py (randomized: "
+                        notes="Plan distribution (mjxplan/collect.py PlanDistribution): "
+                              "forward step range, largest lateral step, per-foot perturbation "
+                              "and target height; plants: mjxplan/plant.py (randomized: "
                               "each environment its own sample); seed "
                               f"{args.seed}; rows recorded = rounds x envs x plan length, "
                               "truncated to --transitions."))
