@@ -28,7 +28,8 @@ from mjxplan import terrain as terrain_lib
 
 
 def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
-                max_candidates: int | None) -> tuple[list[records.SearchRecord], float]:
+                max_candidates: int | None, max_rollouts: int | None = None,
+                max_iterations: int | None = None) -> tuple[list[records.SearchRecord], float]:
     """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
     variant's records over ``seeds`` and this process's search time (compilation apart)."""
     parts = text.split(":")
@@ -44,8 +45,10 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     pc = search_lib.PlannerConfig(gait=gait, adjust=adjust == "adjust",
                                   max_candidates=batching.max_candidates, plant=plant,
                                   plants=batching.plants, networks=nets)
+    budget = {k: v for k, v in (("max_rollouts", max_rollouts),
+                                ("max_iterations", max_iterations)) if v is not None}
     config = search_lib.SearchConfig(method=method, alpha=float(alpha), beta=float(beta),
-                                     kinematics=kinematics)
+                                     kinematics=kinematics, **budget)
     setting = records.Setting(gait, float(ratio), method, pc.adjust, config.alpha, config.beta,
                               pc.plant, pc.plants, pc.quorum, config.kinematics_name, pc.networks)
     csv_path = out / "results.csv"
@@ -67,6 +70,10 @@ def main(argv=None) -> None:
     p.add_argument("--variants", nargs="+", default=["jump:0.5:dyn:adjust:0.2:0.4"])
     p.add_argument("--batch-envs", type=int, default=None)
     p.add_argument("--max-candidates", type=int, default=None)
+    p.add_argument("--max-rollouts", type=int, default=None,
+                   help="verification budget per search (default: none, the paper's setting)")
+    p.add_argument("--max-iterations", type=int, default=None,
+                   help="iteration budget per search (default: SearchConfig's)")
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
     seeds = cli.parse_seeds(args.seeds, "--seeds")
@@ -74,7 +81,8 @@ def main(argv=None) -> None:
     for text in args.variants:
         t0 = time.perf_counter()
         res, run_s = run_variant(text, seeds, Path(args.out) / text.replace(":", "_"),
-                                 args.batch_envs, args.max_candidates)
+                                 args.batch_envs, args.max_candidates, args.max_rollouts,
+                                 args.max_iterations)
         elapsed = time.perf_counter() - t0
         ok = [r for r in res if r.success]
         med = lambda k, rs=res: statistics.median(getattr(r, k) for r in rs) if rs else float("nan")  # noqa: E731
@@ -101,7 +109,9 @@ def main(argv=None) -> None:
               "the plant named and K - 1 randomized samples); networks: the shipped set named "
               "(mjxplan/networks.py NETWORK_SETS) or a train --out directory; batch-envs "
               f"{args.batch_envs or 'default (cli.default_batching)'}; max-candidates "
-              f"{args.max_candidates or 'default (cli.default_batching)'}"
+              f"{args.max_candidates or 'default (cli.default_batching)'}; max-rollouts "
+              f"{args.max_rollouts or 'none'}; max-iterations "
+              f"{args.max_iterations or 'default'}"
               "; run s: the whole process's search time without compilation (seeds run in "
               "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))
