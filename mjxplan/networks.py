@@ -42,6 +42,12 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used (one-line message)."""
 
 
+#: The feasibility score from which a transition counts as feasible: the search's pruning
+#: threshold and the classifier metrics' operating point (the paper's t_feasible; a
+#: checkpoint records its own, ``NetworkConfig.threshold``).
+FEASIBLE_THRESHOLD = 0.65
+
+
 @dataclasses.dataclass(frozen=True)
 class NetworkConfig:
     """Architecture of one network, and what its training data spanned.
@@ -50,11 +56,16 @@ class NetworkConfig:
     from the datasets' plan distributions); 0 for a predictor trained on level fields only,
     which then takes every contact to lie on the ground (``predict_transition`` ignores
     ``above_ground``).
+
+    ``threshold``: a classifier's operating point, the feasibility score from which a
+    transition counts as feasible (its training's ``TrainConfig.threshold``; the search prunes
+    below it unless told otherwise, ``SearchConfig.t_feasible``).
     """
 
     kind: str = "classifier"
     hidden: tuple[int, ...] = (64, 64, 64, 64)
     height_range: float = 0.0
+    threshold: float = FEASIBLE_THRESHOLD
 
     @property
     def outputs(self) -> int:
@@ -127,11 +138,6 @@ def score_transitions(model: TrainedModel, state: jax.Array, feet: jax.Array,
       [...] logits; the feasibility score is ``sigmoid(logit / 5)``.
     """
     return model.apply_raw(_inputs(state, feet, targets))[..., 0]
-
-
-#: The feasibility score from which a transition counts as feasible: the search's pruning
-#: threshold and the classifier metrics' operating point (the paper's t_feasible).
-FEASIBLE_THRESHOLD = 0.65
 
 
 def feasibility(logits: jax.Array) -> jax.Array:
@@ -265,7 +271,9 @@ def load(path: str | Path, kind: str | None = None) -> TrainedModel:
     if kind is not None and meta["kind"] != kind:
         raise CheckpointError(f"checkpoint {path} holds a {meta['kind']}, not a {kind}")
     config = NetworkConfig(meta["kind"], tuple(int(h) for h in meta["hidden"]),
-                           height_range(meta.get("dataset")))
+                           height_range(meta.get("dataset")),
+                           float((meta.get("train_config") or {}).get("threshold",
+                                                                      FEASIBLE_THRESHOLD)))
     params = init_params(config, jax.random.key(0))
     n_out = config.outputs
     target = {"params": params, "x_mean": np.zeros(dataset.FEATURE_DIM, np.float32),

@@ -88,7 +88,9 @@ class SearchConfig:
         thousand plans in a row and fail.
       ucb_c: UCB exploration constant.
       n_sim: greedy simulation steps (see mjxplan.search.tree for why 5).
-      t_feasible: pruning threshold on the feasibility score sigmoid(logit / 5).
+      t_feasible: pruning threshold on the feasibility score sigmoid(logit / 5) (None: the
+        classifier's operating point, ``NetworkConfig.threshold``: the paper's 0.65 for the
+        ideal set, 0.57, a success probability of 0.8, for the randomized one).
       iterations_per_round: iterations between batched verification calls.
       kinematics: the kinematic envelope (``KinematicLimits``), or its name (paper or
         compact: ``KinematicLimits.named``).
@@ -101,7 +103,7 @@ class SearchConfig:
     max_rollouts: int | None = None
     ucb_c: float = 0.01
     n_sim: int = 5
-    t_feasible: float = networks.FEASIBLE_THRESHOLD
+    t_feasible: float | None = None
     iterations_per_round: int = 16
     kinematics: KinematicLimits = KinematicLimits()
 

@@ -196,7 +196,8 @@ class Planner:
                 p = scoring.h_safety(scored["logits"])
                 h = h + config.alpha * p + config.beta * scoring.h_accuracy(scored["residual"])
                 if config.method == "dyn":
-                    keep = p >= config.t_feasible
+                    keep = p >= (self.classifier.config.threshold if config.t_feasible is None
+                                 else config.t_feasible)
                     succ, h = succ[keep], h[keep]
                     scored = {k: v[keep] for k, v in scored.items()}
             order = np.lexsort((-h, ~np.all(succ == goal_idx, axis=-1)))     # stable
