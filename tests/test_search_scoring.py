@@ -29,11 +29,12 @@ def test_buckets_hold_their_counts():
 
 @pytest.mark.parametrize("gait", ["jump"])
 def test_scorer_on_the_shipped_networks(gait):
-    """A 10 cm step straight ahead of the standing pose scores as feasible and above a 60 cm
+    """A 10 cm step straight ahead of the standing pose scores as feasible (at the classifier's
+    operating point) and above a 60 cm
     leap, and the predicted base lands above the new footholds at about the standing height."""
     robot = robot_lib.load()
-    scorer = scoring.Scorer(robot, networks.load_default(gait, "classifier"),
-                            networks.load_default(gait, "predictor"))
+    clf = networks.load_default(gait, "classifier")
+    scorer = scoring.Scorer(robot, clf, networks.load_default(gait, "predictor"))
     feet = np.asarray(robot.nominal_feet, np.float32).copy()
     feet[:, 2] = 0.0
     pos = np.array([0.0, 0.0, 0.27], np.float32)
@@ -44,6 +45,6 @@ def test_scorer_on_the_shipped_networks(gait):
     out = scorer(state, pos, 0.0, feet, np.stack([step, leap]))
     assert out["logits"].shape == (2,) and out["next_state"].shape == (2, 22)
     p = scoring.h_safety(out["logits"])
-    assert p[0] >= networks.FEASIBLE_THRESHOLD and p[0] > p[1], p
+    assert p[0] >= clf.config.threshold and p[0] > p[1], p      # its own operating point
     np.testing.assert_allclose(out["next_pos"][0, :2], [0.10, 0.0], atol=0.05)
     assert 0.18 < out["next_pos"][0, 2] < 0.36
