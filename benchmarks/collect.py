@@ -28,7 +28,7 @@ def main(argv=None) -> None:
                    choices=plant_lib.KINDS)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
-    plans = collect.default_plans(args.gait)
+    plans = collect.default_plans(args.gait, args.plant)
     plans = dataclasses.replace(plans, **{f.name: getattr(args, f.name)
                                           for f in dataclasses.fields(collect.PlanDistribution)
                                           if getattr(args, f.name) is not None})

@@ -117,20 +117,20 @@ plants)
     > $R/reference.txt 2>&1; pack ;;
 robust_data)
   for g in ${GAITS:-jump trot}; do
-    # the trot on the jump's plan ranges: on randomized plants its own wider ranges succeed
-    # on 5 % of level transitions (half of them falls), the jump's on 24 % (CPU, 2 048 each)
-    if [ $g = trot ]; then narrow="--forward-min -0.1 --forward-max 0.45 --lateral 0.25 --perturbation 0.08"; else narrow=; fi
+    # (the trot on randomized plants takes the jump's plan ranges: collect.REALISTIC_PLANS)
     timeout $(left) python3 -m benchmarks.collect --gait $g --transitions ${RD_N:-143000} \
-      --num-envs ${RD_ENVS:-16384} --plan-length 9 --seed 0 --plant randomized $narrow --out /tmp/rdata/$g \
+      --num-envs ${RD_ENVS:-16384} --plan-length 9 --seed 0 --plant randomized --out /tmp/rdata/$g \
       > $R/rcollect_$g.txt 2>&1
     pack
     timeout $(left) python3 -m benchmarks.collect --gait $g --transitions ${RD_PN:-131072} \
-      --num-envs ${RD_ENVS:-16384} --plan-length 8 --seed 5 --height 0 --plant randomized $narrow \
+      --num-envs ${RD_ENVS:-16384} --plan-length 8 --seed 5 --height 0 --plant randomized \
       --out /tmp/rpdata/$g \
       > $R/rpcollect_$g.txt 2>&1
     pack
+    # as the shipped randomized classifiers: 15 epochs (later ones overfit the plant-noisy
+    # labels), operating point 0.57 (success probability 0.8)
     timeout $(left) python3 -m mjxplan.train --data /tmp/rdata/$g --out $R/rck/$g \
-      --networks classifier > $R/rtrain_$g.txt 2>$R/rtrain_log_$g.txt
+      --networks classifier --epochs 15 --threshold 0.57 > $R/rtrain_$g.txt 2>$R/rtrain_log_$g.txt
     if [ $g = jump ]; then pdata="/tmp/rdata/$g /tmp/rpdata/$g"; else pdata=/tmp/rpdata/$g; fi
     timeout $(left) python3 -m mjxplan.train --data $pdata --out $R/rpck/$g \
       --networks predictor > $R/rptrain_$g.txt 2>$R/rptrain_log_$g.txt

@@ -15,7 +15,8 @@ independent per-foot offsets and stone-height differences, up to and past what t
 can do (its measured envelope is 100 % up to 0.35 m forward x 0.15 m lateral; failures come
 from longer, wider or more scattered steps). Defaults (``PLANS``), jump: a stance step of
 U(-0.10, 0.45) m forward and U(-0.25, 0.25) m lateral per transition, per-foot offsets
-U(-0.08, 0.08) m per axis, target heights U(-0.04, 0.04) m; trot: wider (see ``PLANS``). The
+U(-0.08, 0.08) m per axis, target heights U(-0.04, 0.04) m; trot: wider on the ideal plant (``PLANS``), the jump's
+ranges with heights up to 0.05 m on the others (``REALISTIC_PLANS``). The
 label balance is printed in the closing summary and measured in BENCHMARKS.md.
 
 The plant (``--plant``, default ``randomized``; DESIGN.md §3b): every environment of a round
@@ -80,18 +81,28 @@ class PlanDistribution:
     height: float = 0.04
 
 
-#: Per-gait defaults: the trot tolerates longer and more scattered steps than the jump, so its
-#: distribution is wider to keep the label balance near the middle (measured: with the jump's
-#: ranges the trot succeeded on 96 % of transitions).
+#: Per-gait defaults on the ideal plant: the trot tolerates longer and more scattered steps
+#: than the jump there, so its distribution is wider to keep the label balance near the middle
+#: (measured: with the jump's ranges the ideal trot succeeded on 96 % of transitions).
 PLANS = {
     "jump": PlanDistribution(),
     "trot": PlanDistribution(forward_min=-0.15, forward_max=0.60, lateral=0.35,
                              perturbation=0.12, height=0.05),
 }
+#: ... and on the nominal and randomized plants, where the trot's wide ranges fail: on
+#: randomized plants it succeeded on 5 % of level-field transitions with them (half of them
+#: falls) and on 24 % with the jump's ranges, which it takes there (CPU, 2 048 transitions each).
+REALISTIC_PLANS = {
+    "jump": PlanDistribution(),
+    "trot": PlanDistribution(height=0.05),
+}
 
 
-def default_plans(gait: str) -> PlanDistribution:
-    return PLANS.get(gait, PlanDistribution())
+def default_plans(gait: str, plant: str = "ideal") -> PlanDistribution:
+    """The plan distribution of ``gait`` on ``plant`` (``PLANS`` on the ideal plant,
+    ``REALISTIC_PLANS`` on the others)."""
+    table = PLANS if plant == "ideal" else REALISTIC_PLANS
+    return table.get(gait, PlanDistribution())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +120,7 @@ class CollectConfig:
     def __post_init__(self):
         plant_lib.check_kind(self.plant)
         if self.plans is None:
-            object.__setattr__(self, "plans", default_plans(self.gait))
+            object.__setattr__(self, "plans", default_plans(self.gait, self.plant))
 
     @property
     def per_round(self) -> int:
@@ -334,7 +345,8 @@ def parser() -> argparse.ArgumentParser:
     for f in dataclasses.fields(PlanDistribution):
         p.add_argument(f"--{f.name.replace('_', '-')}", type=float, default=None,
                        help=f"plan distribution: {f.name} (default: the gait's, "
-                            f"jump {getattr(PLANS['jump'], f.name)}, "
+                            f"jump {getattr(PLANS['jump'], f.name)}, trot "
+                            f"{getattr(REALISTIC_PLANS['trot'], f.name)}; on the ideal plant "
                             f"trot {getattr(PLANS['trot'], f.name)})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -348,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    plans = dataclasses.replace(default_plans(args.gait), **{
+    plans = dataclasses.replace(default_plans(args.gait, args.plant), **{
         f.name: getattr(args, f.name) for f in dataclasses.fields(PlanDistribution)
         if getattr(args, f.name) is not None})
     config = CollectConfig(gait=args.gait, transitions=args.transitions,
