@@ -6,6 +6,7 @@ BENCHMARKS.md.
         jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0:0 jump:0.5:kin:adjust:0.2:0.4
 
 A variant is ``gait:ratio:method:adjust|noadjust:alpha:beta[:kinematics[:K[:plant[:networks]]]]``
+(K may be ``KqQ``: K plants, a candidate passing on Q of them)
 (defaults: the compact envelope; K from ``cli.default_batching``, 1 on a CPU, 16 on an
 accelerator; the nominal plant; the randomized network set), e.g. ``jump:0.5:dyn:adjust:0.2:0.4:paper:8``. Per-seed rows go to
 ``--out/VARIANT/results.csv`` (``mjxplan.records``, the search CLI's schema: a rerun skips
@@ -38,13 +39,16 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                          "alpha:beta[:kinematics[:K[:plant[:networks]]]]")
     gait, ratio, method, adjust, alpha, beta = parts[:6]
     kinematics = parts[6] if len(parts) > 6 else "compact"
-    k = int(parts[7]) if len(parts) > 7 else None
+    # K, or KqQ: K plants, a candidate passing on Q of them
+    k_text, _, q_text = (parts[7] if len(parts) > 7 else "").partition("q")
+    k = int(k_text) if k_text else None
+    quorum = int(q_text) if q_text else None
     plant = parts[8] if len(parts) > 8 else "nominal"
     nets = parts[9] if len(parts) > 9 else "randomized"
     batching = cli.default_batching(len(seeds), batch_envs, max_candidates, plants=k)
     pc = search_lib.PlannerConfig(gait=gait, adjust=adjust == "adjust",
                                   max_candidates=batching.max_candidates, plant=plant,
-                                  plants=batching.plants, networks=nets)
+                                  plants=batching.plants, plant_quorum=quorum, networks=nets)
     budget = {k: v for k, v in (("max_rollouts", max_rollouts),
                                 ("max_iterations", max_iterations)) if v is not None}
     config = search_lib.SearchConfig(method=method, alpha=float(alpha), beta=float(beta),
@@ -87,7 +91,8 @@ def main(argv=None) -> None:
         ok = [r for r in res if r.success]
         med = lambda k, rs=res: statistics.median(getattr(r, k) for r in rs) if rs else float("nan")  # noqa: E731
         r0 = res[0] if res else None
-        rows.append([text, r0.plant if r0 else "-", r0.plants if r0 else "-",
+        rows.append([text, r0.plant if r0 else "-",
+                     f"{r0.plants} (quorum {r0.plant_quorum})" if r0 else "-",
                      r0.networks if r0 else "-",
                      r0.kinematics if r0 else "-", len(res),
                      f"{100 * len(ok) / max(len(res), 1):.0f}",
