@@ -14,12 +14,12 @@ from mjxplan import records
 
 def _rows(path, cell, outcomes, plant=sweep.PLANT):
     """Writes one record per (seed, success, rollouts, seconds, error cm) like sweep.run (on
-    ``plant``)."""
+    ``plant``, with the experiments' networks)."""
     for seed, ok, rollouts, seconds, err in outcomes:
         records.append(path, records.SearchRecord(
             seed, cell.gait, cell.size_ratio, cell.pruning, cell.adjust, cell.alpha, cell.beta,
             ok, 3, rollouts, rollouts, seconds, float(err) if err else math.nan, device="cpu",
-            plant=plant))
+            plant=plant, networks=sweep.NETWORKS))
 
 
 def test_summary_means_are_over_successful_searches(tmp_path):
