@@ -96,6 +96,7 @@ def test_cli_bad_terrain_file_one_line_error(tmp_path, content, expect):
     (["--plants", "0"], "--plants"),
     (["--plants", "2", "--plant-quorum", "3"], "between 1 and the 2 plants"),
     (["--plant", "perfect"], "unknown plant"),
+    (["--networks", "/nonexistent"], "no classifier checkpoint for gait 'jump'"),
 ])
 def test_cli_bad_arguments_one_line_error(tmp_path, args, expect):
     r = _cli(*args, "--out", str(tmp_path), "--no-adjust")
