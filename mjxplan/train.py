@@ -299,17 +299,17 @@ def classifier_metrics(model: networks.TrainedModel, x: np.ndarray, y: np.ndarra
             # the classifier's success probability sigmoid(logit), not the paper's tempered
             # score sigmoid(logit / 5) that pruning thresholds
             "calibration": calibration(y, 1.0 / (1.0 + np.exp(-logits.astype(np.float64)))),
+            "roc": roc_points(y, logits),
             "threshold": threshold,
             "precision_at_threshold": float(tp / max(keep.sum(), 1)),
             "recall_at_threshold": float(tp / max(y.sum(), 1)),
             "positive_fraction": float(y.mean()), "n": int(len(y))}
 
 
-def roc_points(model: networks.TrainedModel, x: np.ndarray, y: np.ndarray,
+def roc_points(labels: np.ndarray, scores: np.ndarray,
                points: int = 201) -> dict[str, list[float]]:
-    """The validation ROC curve at ``points`` evenly spaced ranks (JSON-ready, for plots)."""
-    logits = np.asarray(jax.jit(model.apply_raw)(jnp.asarray(x)))[:, 0]
-    fpr, tpr = roc_curve(y, logits)
+    """``roc_curve`` at ``points`` evenly spaced ranks (JSON-ready, for plots)."""
+    fpr, tpr = roc_curve(labels, scores)
     pick = np.unique(np.linspace(0, len(fpr) - 1, points).round().astype(int))
     return {"fpr": fpr[pick].tolist(), "tpr": tpr[pick].tolist()}
 
@@ -374,7 +374,6 @@ def train(data, out: str | Path, config: TrainConfig = TrainConfig(),
             model, hist = fit(kind, tr["features"], tr["label"], va["features"], va["label"],
                               config, on_epoch)
             m = classifier_metrics(model, va["features"], va["label"], config.threshold)
-            m["roc"] = roc_points(model, va["features"], va["label"])
             m["train"] = classifier_metrics(model, tr["features"], tr["label"], config.threshold)
         else:
             x, y = _predictor_xy(tr)
