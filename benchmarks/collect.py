@@ -28,10 +28,7 @@ def main(argv=None) -> None:
                    choices=plant_lib.KINDS)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
-    plans = collect.default_plans(args.gait, args.plant)
-    plans = dataclasses.replace(plans, **{f.name: getattr(args, f.name)
-                                          for f in dataclasses.fields(collect.PlanDistribution)
-                                          if getattr(args, f.name) is not None})
+    plans = collect.plans_from_args(args)
     cfg = collect.CollectConfig(gait=args.gait, transitions=args.transitions,
                                 num_envs=args.num_envs, plan_length=args.plan_length,
                                 seed=args.seed, plans=plans, plant=args.plant)

@@ -352,6 +352,14 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def plans_from_args(args) -> PlanDistribution:
+    """The plan distribution of parsed ``args``: ``default_plans(args.gait, args.plant)`` with
+    each ``PlanDistribution`` field that was given (not None) replaced."""
+    return dataclasses.replace(default_plans(args.gait, args.plant), **{
+        f.name: getattr(args, f.name) for f in dataclasses.fields(PlanDistribution)
+        if getattr(args, f.name) is not None})
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
@@ -360,9 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    plans = dataclasses.replace(default_plans(args.gait, args.plant), **{
-        f.name: getattr(args, f.name) for f in dataclasses.fields(PlanDistribution)
-        if getattr(args, f.name) is not None})
+    plans = plans_from_args(args)
     config = CollectConfig(gait=args.gait, transitions=args.transitions,
                            num_envs=args.num_envs, plan_length=args.plan_length,
                            seed=args.seed, plans=plans, plant=args.plant)
