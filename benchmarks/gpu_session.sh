@@ -28,7 +28,7 @@
 #           ideal, nominal and randomized plants; throughput, jump, batch 8192, randomized and
 #           ideal plants; straight reference plans on stones, 400 seeds, nominal and randomized
 #   robust_search  issue 20's search figures: paper envelope, ratio 0.50, nominal plant,
-#           alpha 0.2, beta 0.4, adjustment, K = RS_K plants (default 16, all must pass): seeds
+#           alpha 0.2, beta 0.4, adjustment, K = RS_K plants (default 16q12: 16 plants, 12 must pass): seeds
 #           0-99 in one process, dyn then kin (RS_GAITS, default jump), then seeds 0-9 one at a
 #           time (per-environment wall time); results.tar.gz: rs/VARIANT/results.csv
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
@@ -144,13 +144,13 @@ robust_search)
   B="python3 -m benchmarks.search --out $R/rs"
   for g in ${RS_GAITS:-jump}; do
     for m in dyn kin; do
-      timeout $(left) $B --seeds 0-99 --variants $g:0.5:$m:adjust:0.2:0.4:paper:${RS_K:-16} \
+      timeout $(left) $B --seeds 0-99 --variants $g:0.5:$m:adjust:0.2:0.4:paper:${RS_K:-16q12} \
         > $R/rsearch_${g}_$m.txt 2>&1
       pack
     done
   done
   timeout $(left) python3 -m benchmarks.search --out $R/rs1 --seeds 0-9 --batch-envs 1 \
-    --variants jump:0.5:dyn:adjust:0.2:0.4:paper:${RS_K:-16} > $R/rsearch_single.txt 2>&1
+    --variants jump:0.5:dyn:adjust:0.2:0.4:paper:${RS_K:-16q12} > $R/rsearch_single.txt 2>&1
   pack ;;
 throughput_plants)
   timeout ${THR_S:-150} python3 -m benchmarks.controller --sections throughput --batch 8192 \
