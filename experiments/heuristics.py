@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from experiments import sweep
-from mjxplan import cli, records, terrain as terrain_lib
+from mjxplan import cli, distributed, records, terrain as terrain_lib
 
 GRID = "0,0.2,0.4"
 
@@ -66,7 +66,8 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
     try:
         seeds = cli.parse_seeds(args.seeds, "--seeds")
         ratio = terrain_lib.check_ratio(args.ratio)
@@ -80,14 +81,17 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "heuristics.csv"
+    cli.start_distributed(p, args)
     if not args.table_only:
         cli.enable_compilation_cache()
         sweep.stop_on_sigterm()
         cells = [sweep.Cell(g, ratio, args.method, a, b)
                  for g in gaits for a in alphas for b in betas]
-        n = sweep.run(cells, seeds, csv_path, args.batch_envs, args.max_iterations,
-                      args.max_candidates, args.max_rollouts)
-        print(f"{n} searches run; results in {csv_path}")
+        n = sweep.run_share(cells, seeds, csv_path, args)
+        if distributed.is_main():
+            print(f"{n} searches run; results in {csv_path}")
+    if not distributed.is_main():               # process 0 writes the table, once every
+        return 0                                # process is done (run_share)
     text = table(csv_path, set(seeds), ratio, args.method)
     (out / "heuristics.md").write_text(text)
     print(text)

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from experiments import sweep
-from mjxplan import cli, records, terrain as terrain_lib
+from mjxplan import cli, distributed, records, terrain as terrain_lib
 
 RATIOS = "0.70,0.65,0.60,0.55,0.50"
 METRICS = {"success_pct": "success rate (%)", "rollouts": "verification rollouts",
@@ -77,7 +77,8 @@ def report(csv_path: Path, seeds: set[int], out: Path) -> str:
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
     try:
         seeds = cli.parse_seeds(args.seeds, "--seeds")
         ratios = [terrain_lib.check_ratio(r) for r in sweep.parse_floats(args.ratios, "--ratios")]
@@ -89,13 +90,15 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "stone_size_sweep.csv"
+    cli.start_distributed(p, args)
     if not args.plot_only:
         cli.enable_compilation_cache()
         sweep.stop_on_sigterm()
-        n = sweep.run(cells(gaits, ratios, methods), seeds, csv_path, args.batch_envs,
-                      args.max_iterations, args.max_candidates, args.max_rollouts)
-        print(f"{n} searches run; results in {csv_path}")
-    print(report(csv_path, set(seeds), out))
+        n = sweep.run_share(cells(gaits, ratios, methods), seeds, csv_path, args)
+        if distributed.is_main():
+            print(f"{n} searches run; results in {csv_path}")
+    if distributed.is_main():                   # once every process is done (run_share)
+        print(report(csv_path, set(seeds), out))
     return 0
 
 

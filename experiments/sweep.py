@@ -10,6 +10,11 @@ processes may fill one CSV.
 Each group's process time (compilation included) goes to a ``*_runs.csv`` beside it, so the
 sweep's wall time adds up across resumed runs, concurrent processes and machines.
 
+Several processes (``--coordinator HOST:PORT --num-processes N --process-id I``, or
+``--distributed auto``; ``mjxplan.distributed``): ``run_share`` partitions the seeds
+(``distributed.share``), every process appending to the one CSV; process 0 prints progress and
+writes the tables once every process is done.
+
 Summary statistics follow the paper: success rate over all searches; verification rollouts
 ("#NMPC calls"), search time, iterations and contact error are means over the successful
 searches (what it took to find a feasible plan).
@@ -31,6 +36,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from mjxplan import cli
+from mjxplan import distributed
 from mjxplan import gait as gait_lib
 from mjxplan import records
 from mjxplan import search as search_lib
@@ -190,6 +196,16 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
     return total
 
 
+def run_share(cells: Iterable[Cell], seeds: list[int], csv_path: Path, args) -> int:
+    """``run`` over this process's share of ``seeds`` (all of them for one process) with the
+    parsed ``add_common_arguments`` options, progress printed by process 0 only; waits for
+    every process and returns the searches run by all of them."""
+    say = print if distributed.is_main() else (lambda *_: None)
+    n = run(list(cells), distributed.share(seeds), csv_path, args.batch_envs,
+            args.max_iterations, args.max_candidates, args.max_rollouts, progress=say)
+    return int(distributed.allgather(np.array([n])).sum())      # every process is done
+
+
 @dataclasses.dataclass(frozen=True)
 class Summary:
     """One cell's statistics (means over successful searches, see the module docstring)."""
@@ -293,6 +309,7 @@ def add_common_arguments(p: cli.Parser) -> None:
     p.add_argument("--max-rollouts", type=cli.integer("--max-rollouts", True), default=None,
                    help="verification budget per search (default: no cap, as the paper)")
     p.add_argument("--out", default="experiments/results", help="directory of the results")
+    cli.add_distributed_arguments(p)
 
 
 def parse_gaits(text: str) -> list[str]:

@@ -227,3 +227,35 @@ def parse_seeds(text: str, name: str = "--env-seed") -> list[int]:
         raise ValueError(f"{name} must be an integer, a range like 0-99 or a list like "
                          f"1,4,9; got {text!r}") from None
     return seeds
+
+
+def add_distributed_arguments(parser: argparse.ArgumentParser) -> None:
+    """The multi-process flags every entry point takes (``distributed.Setup``; README,
+    "Running on several processes or hosts")."""
+    from mjxplan import distributed
+    g = parser.add_argument_group("several processes or hosts (jax.distributed)")
+    g.add_argument("--coordinator", metavar="HOST:PORT", default=None,
+                   help="process 0's address, the same for every process")
+    g.add_argument("--num-processes", metavar="N", type=integer("--num-processes"), default=1,
+                   help="processes in all (default %(default)s: this one alone)")
+    g.add_argument("--process-id", metavar="I", type=integer("--process-id"), default=0,
+                   help="this process's index, 0 .. N - 1 (default %(default)s)")
+    g.add_argument("--distributed", choices=["auto"], default=None,
+                   help="auto: take the set-up from the cluster's environment (SLURM, Open "
+                        "MPI), jax.distributed.initialize() without arguments")
+    g.add_argument("--distributed-timeout", metavar="S", type=real("--distributed-timeout"),
+                   default=distributed.DEFAULT_TIMEOUT,
+                   help="seconds to wait for the other processes (default %(default)g)")
+
+
+def start_distributed(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Joins the other processes as the parsed ``add_distributed_arguments`` flags say
+    (nothing for one process); a bad set-up is ``parser.error``'s one line and exit 2. Call
+    it before any JAX computation."""
+    from mjxplan import distributed
+    setup = distributed.Setup(args.coordinator, args.num_processes, args.process_id,
+                              args.distributed == "auto", args.distributed_timeout)
+    try:
+        distributed.initialize(setup)
+    except distributed.SetupError as e:
+        parser.error(str(e))

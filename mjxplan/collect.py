@@ -6,8 +6,18 @@ and its plan goes on from there, inside the compiled rollout (``RolloutConfig.re
 so no simulated cycle is wasted. One round (``--num-envs`` environments x ``--plan-length``
 transitions) is one shard; round ``k`` uses the PRNG key ``fold_in(key(seed), k)``, so a rerun
 with the same arguments skips the finished shards and the resumed dataset equals an
-uninterrupted one. The batch is sharded across every local device (``jax.sharding`` mesh over
+uninterrupted one. The batch is sharded across every device (``jax.sharding`` mesh over
 the environment axis); with one device, or on CPU, the same code runs unsharded.
+
+Several processes or hosts (``--coordinator HOST:PORT --num-processes N --process-id I``,
+``mjxplan.distributed``): the mesh spans every process's devices, so a round is still one
+global batch of ``--num-envs`` environments; each process writes the environments it holds as
+``shard_0000k.envsA-B.npz`` (``part_path``), and once every process is done process 0 joins
+each round's parts into ``shard_0000k.npz`` (``merge_parts``), the file a one-process run
+writes. A rerun with any number of processes skips every round whose parts (or whole shard)
+are there; a killed process loses only the rounds it had not written. The dataset equals a
+one-process run's on the same total number of devices (the per-device batch sets XLA's
+vectorisation on a CPU; ``tests/test_distributed.py``).
 
 Plan distribution (why): the search asks the classifier about every stone within reach of each
 foot, so transitions must cover forward, backward, lateral and diagonal displacements, with
@@ -46,6 +56,7 @@ import dataclasses
 import functools
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -57,6 +68,7 @@ import numpy as np
 from mjxplan import cli
 from mjxplan import controller as ctrl
 from mjxplan import dataset
+from mjxplan import distributed
 from mjxplan import gait as gait_lib
 from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
@@ -178,15 +190,41 @@ def _flatten(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: np.asarray(v).reshape((-1,) + np.shape(v)[2:]) for k, v in arrays.items()}
 
 
+def _devices(num_devices: int | None = None) -> list:
+    """The devices a round runs on: every process's (one global mesh), or the first
+    ``num_devices`` local ones of a single process."""
+    if distributed.process_count() > 1:
+        if num_devices:
+            raise ValueError("num_devices is for one process; several processes use all "
+                             "their devices")
+        return jax.devices()
+    devices = jax.local_devices()
+    return devices[:num_devices] if num_devices else devices
+
+
+def local_envs(num_envs: int, devices: list) -> tuple[int, int]:
+    """The environments [start, stop) of a round that this process's devices hold (the mesh
+    splits the batch evenly over ``devices`` in their order; a process's devices are
+    consecutive in ``jax.devices()``)."""
+    if num_envs % len(devices):
+        raise ValueError(f"--num-envs {num_envs} must be a multiple of the {len(devices)} "
+                         "devices" + (f" of the {distributed.process_count()} processes"
+                                      if distributed.process_count() > 1 else ""))
+    per = num_envs // len(devices)
+    mine = [i for i, d in enumerate(devices) if d.process_index == jax.process_index()]
+    if mine != list(range(mine[0], mine[-1] + 1)):
+        raise ValueError("this process's devices are not consecutive in the mesh")
+    return mine[0] * per, (mine[-1] + 1) * per
+
+
 class Collector:
-    """Compiles one round for the local devices and runs rounds into shards."""
+    """Compiles one round for ``devices`` (default: every process's) and runs rounds; each
+    process gets the environments its devices hold (``local_envs``)."""
 
     def __init__(self, config: CollectConfig, devices: list | None = None):
         self.config = config
-        self.devices = list(devices or jax.local_devices())
-        if config.num_envs % len(self.devices):
-            raise ValueError(f"--num-envs {config.num_envs} must be a multiple of the "
-                             f"{len(self.devices)} local devices")
+        self.devices = list(devices or _devices())
+        self.envs = local_envs(config.num_envs, self.devices)
         robot = robot_lib.load()
         inputs_of, one_env = make_round_fn(robot, config)
         mesh = jax.sharding.Mesh(np.array(self.devices), ("envs",))
@@ -200,29 +238,53 @@ class Collector:
     def key(self, round_index: int) -> jax.Array:
         return jax.random.fold_in(jax.random.key(self.config.seed), round_index)
 
+    def _placed(self, round_index: int):
+        """The round's inputs ([B, ...] each), computed whole in every process (a few KB) and
+        sharded over the mesh (``device_put`` where every device is this process's, else
+        each process placing the blocks of its devices)."""
+        inputs = self._inputs(self.key(round_index))
+        if all(d.process_index == jax.process_index() for d in self.devices):
+            return jax.device_put(inputs, self._sharding)
+
+        def place(x):
+            if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+                data = np.asarray(jax.random.key_data(x))
+                return jax.random.wrap_key_data(
+                    jax.make_array_from_callback(data.shape, self._sharding, lambda i: data[i]),
+                    impl=jax.random.key_impl(x))
+            host = np.asarray(x)
+            return jax.make_array_from_callback(host.shape, self._sharding, lambda i: host[i])
+        return jax.tree.map(place, inputs)
+
     def compile(self) -> float:
-        """Compiles the round for the local devices; returns the seconds it took (0 when
-        already compiled)."""
+        """Compiles the round for the devices; returns the seconds it took (0 when already
+        compiled)."""
         if self._compiled is not None:
             return 0.0
         t0 = time.perf_counter()
-        inputs = jax.device_put(self._inputs(self.key(0)), self._sharding)
-        self._compiled = self._envs.lower(*inputs).compile()
+        self._compiled = self._envs.lower(*self._placed(0)).compile()
         self.compile_seconds = time.perf_counter() - t0
+        # Every process starts the first round together (``distributed.barrier``: its set-up
+        # gives up on a process that comes 30 s late, one still compiling).
+        distributed.barrier("mjxplan.collect: compiled")
         return self.compile_seconds
 
     def run_round(self, round_index: int) -> dict[str, np.ndarray]:
-        """The shard arrays of one round (flattened [B * T, ...], environment-major)."""
+        """This process's shard arrays of one round: the environments ``self.envs`` (all of
+        them for one process), flattened [(stop - start) * T, ...], environment-major."""
         self.compile()
-        inputs = jax.device_put(self._inputs(self.key(round_index)), self._sharding)
-        return _flatten(jax.device_get(self._compiled(*inputs)))
+        out = self._compiled(*self._placed(round_index))
+
+        def local(x):
+            shards = sorted(x.addressable_shards, key=lambda s: s.index[0].start or 0)
+            return np.concatenate([np.asarray(s.data) for s in shards])
+        return _flatten({k: local(v) for k, v in out.items()})
 
 
 @functools.lru_cache(maxsize=4)
 def _collector(config: CollectConfig, num_devices: int | None = None) -> Collector:
     """Collectors are cached per config: a resumed run in the same process does not recompile."""
-    devices = jax.local_devices()
-    return Collector(config, devices[:num_devices] if num_devices else devices)
+    return Collector(config, _devices(num_devices))
 
 
 def _existing_shard_ok(path: Path, rows: int) -> bool:
@@ -232,53 +294,146 @@ def _existing_shard_ok(path: Path, rows: int) -> bool:
         return False
 
 
+def part_path(out: str | Path, round_index: int, start: int, stop: int) -> Path:
+    """The file of environments [start, stop) of a round, written by the process that holds
+    them (a one-process run writes ``dataset.shard_path`` instead)."""
+    return Path(out) / f"shard_{round_index:05d}.envs{start}-{stop}.npz"
+
+
+_PART = re.compile(r"shard_(\d{5})\.envs(\d+)-(\d+)\.npz")
+
+
+def _parts(out: Path) -> dict[int, dict[tuple[int, int], Path]]:
+    """Round -> {(start, stop): part file} of the part files in ``out``."""
+    found: dict[int, dict[tuple[int, int], Path]] = {}
+    for p in out.glob("shard_*.envs*.npz"):
+        m = _PART.fullmatch(p.name)
+        if m:
+            found.setdefault(int(m[1]), {})[(int(m[2]), int(m[3]))] = p
+    return found
+
+
+def round_files(out: Path, config: CollectConfig, round_index: int,
+                parts: dict[tuple[int, int], Path] | None = None) -> list[Path] | None:
+    """The files that make a round, in environment order: its whole shard, or part files
+    that tile environments 0 .. num_envs - 1, every one whole (None: the round is not done)."""
+    whole = dataset.shard_path(out, round_index)
+    if _existing_shard_ok(whole, config.per_round):
+        return [whole]
+    parts = _parts(out).get(round_index, {}) if parts is None else parts
+    ok = {r: p for r, p in parts.items()
+          if _existing_shard_ok(p, (r[1] - r[0]) * config.plan_length)}
+
+    def tile(start: int) -> list[Path] | None:         # parts from ``start`` to the end
+        if start == config.num_envs:
+            return []
+        for (a, b), p in sorted(ok.items()):
+            if a == start and b > a and (rest := tile(b)) is not None:
+                return [p] + rest
+        return None
+    return tile(0)
+
+
+def merge_parts(out: str | Path, config: CollectConfig) -> int:
+    """Joins the part files of every round they complete into its whole shard (atomically)
+    and removes the parts of rounds whose whole shard is there; returns the shards written.
+    Run by process 0 once every process has written its parts."""
+    out, merged = Path(out), 0
+    for k, parts in sorted(_parts(out).items()):
+        if k >= config.rounds:
+            continue
+        files = round_files(out, config, k, parts)
+        if files is None:
+            continue                                 # not every part is here yet
+        if files != [dataset.shard_path(out, k)]:
+            arrays = [dataset.read_shard(p) for p in files]
+            dataset.write_shard(dataset.shard_path(out, k),
+                                {f: np.concatenate([a[f] for a in arrays]) for f in dataset.FIELDS})
+            merged += 1
+        for p in parts.values():
+            p.unlink(missing_ok=True)
+    return merged
+
+
 def collect(config: CollectConfig, out: str | Path, progress: bool = True,
             max_rounds: int | None = None, num_devices: int | None = None) -> dict[str, Any]:
-    """Collects (or resumes) a dataset into ``out``; returns the summary.
+    """Collects (or resumes) a dataset into ``out``; returns the summary. With several
+    processes (``distributed``) every process calls it with the same arguments: each writes
+    the part of every round its devices hold, and process 0 joins the parts at the end.
 
     Args:
-      max_rounds: stop after this many new shards (tests use it to simulate an interruption).
-      num_devices: shard over the first this many local devices (default: all).
+      max_rounds: stop after this many new rounds (tests use it to simulate an interruption).
+      num_devices: shard over the first this many local devices (default: all; one process).
 
     Raises:
-      dataset.DatasetError: ``out`` holds a dataset made with other arguments.
+      dataset.DatasetError: ``out`` holds a dataset made with other arguments (in any
+        process: every process raises).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     manifest = config.manifest()
-    if (out / "manifest.json").exists():
-        old = dataset.read_manifest(out)
-        mine = {k: old.get(k) for k in manifest}
-        if mine != _json_roundtrip(manifest):
-            raise dataset.DatasetError(f"{out} holds a dataset made with other arguments; "
-                                       "use another --out or the same arguments to resume")
-    dataset.write_manifest(out, manifest)
-    todo = [k for k in range(config.rounds)
-            if not _existing_shard_ok(dataset.shard_path(out, k), config.per_round)]
+    problem = ""                         # agreed on below: every process raises, or none
+    try:
+        if (out / "manifest.json").exists():
+            old = dataset.read_manifest(out)
+            if {k: old.get(k) for k in manifest} != _json_roundtrip(manifest):
+                problem = (f"{out} holds a dataset made with other arguments; use another "
+                           "--out or the same arguments to resume")
+    except dataset.DatasetError as e:
+        problem = str(e)
+    devices = _devices(num_devices)
+    start, stop = local_envs(config.num_envs, devices)
+    whole = (start, stop) == (0, config.num_envs)
+    parts = _parts(out)
+    # Done here: the round is complete, or this process's part of it is written. Every
+    # process must run the same rounds (one global program), so the flags are gathered.
+    done = np.array([not problem] + [
+        round_files(out, config, k, parts.get(k, {})) is not None
+        or (not whole and _existing_shard_ok(part_path(out, k, start, stop),
+                                             (stop - start) * config.plan_length))
+        for k in range(config.rounds)])
+    everyone = distributed.allgather(done)
+    if not everyone[:, 0].all():
+        who = ", ".join(str(i) for i in np.flatnonzero(~everyone[:, 0]))
+        raise dataset.DatasetError(problem or f"process(es) {who} refused their --out: "
+                                   "see their error")
+    mine_done = done[1:]
+    todo = [k for k in range(config.rounds) if not everyone[:, 1 + k].all()]
     if max_rounds is not None:
         todo = todo[:max_rounds]
+    if distributed.is_main():
+        dataset.write_manifest(out, manifest)
     t_start = time.perf_counter()
     collector = _collector(config, num_devices) if todo else None
     compile_seconds = collector.compile() if collector else 0.0
-    bar = _progress(config, len(todo), progress)
+    bar = _progress(config, len(todo), progress and distributed.is_main())
     run_seconds = 0.0
     for k in todo:
         t0 = time.perf_counter()
         arrays = collector.run_round(k)
-        dataset.write_shard(dataset.shard_path(out, k), arrays)
+        if not mine_done[k]:
+            dataset.write_shard(dataset.shard_path(out, k) if whole
+                                else part_path(out, k, start, stop), arrays)
         run_seconds += time.perf_counter() - t0
         if bar is not None:
             bar.update(config.per_round)
     if bar is not None:
         bar.close()
+    distributed.barrier("mjxplan.collect: parts written")
+    if distributed.is_main():
+        merge_parts(out, config)
+    distributed.barrier("mjxplan.collect: parts merged")
     wall = time.perf_counter() - t_start
     summary = summarize(out)
+    kind = devices[0].device_kind
     summary.update(new_shards=len(todo), wall_seconds=wall,
                    compile_seconds=compile_seconds,
                    run_seconds=run_seconds,
                    transitions_per_second=(len(todo) * config.per_round / run_seconds
                                            if run_seconds > 0 else float("nan")),
-                   devices=(f"{len(collector.devices)} x {jax.local_devices()[0].device_kind}"
+                   devices=(f"{len(devices)} x {kind}" + (
+                       f" ({distributed.process_count()} processes)"
+                       if distributed.process_count() > 1 else "")
                             if collector else "none (nothing to do)"))
     summary["complete"] = summary.get("shards_done") == config.rounds
     return summary
@@ -349,6 +504,7 @@ def parser() -> argparse.ArgumentParser:
                             f"{getattr(REALISTIC_PLANS['trot'], f.name)}; on the ideal plant "
                             f"trot {getattr(PLANS['trot'], f.name)})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cli.add_distributed_arguments(p)
     return p
 
 
@@ -361,7 +517,8 @@ def plans_from_args(args) -> PlanDistribution:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
     try:
         gait_lib.get(args.gait)
         plant_lib.check_kind(args.plant)
@@ -372,6 +529,7 @@ def main(argv: list[str] | None = None) -> int:
     config = CollectConfig(gait=args.gait, transitions=args.transitions,
                            num_envs=args.num_envs, plan_length=args.plan_length,
                            seed=args.seed, plans=plans, plant=args.plant)
+    cli.start_distributed(p, args)
     cli.enable_compilation_cache()
     try:
         s = collect(config, args.out, progress=not args.no_progress)
@@ -382,6 +540,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ninterrupted: finished shards in {args.out} are kept; rerun the same "
               "command to resume", file=sys.stderr)
         return 130
+    if not distributed.is_main():
+        return 0                                   # process 0 reports
     if s["new_shards"] == 0 and s["complete"]:
         # A rerun of a finished collection: no rate or device to report (nothing ran).
         print(f"{args.out}: all {s['shards_done']} shards already present "
@@ -403,6 +563,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"dataset {args.out} ({args.gait}, {args.plant} plant)")
     for a, b in rows:
         print(f"  {a:<{width}}  {b}")
+    if distributed.process_count() > 1 and not s["complete"]:
+        print(f"  {s.get('shards_done', 0)} of {config.rounds} shards whole in {args.out}: the "
+              "other processes' parts are on their own disks (no shared --out); copy every "
+              "shard_* file into one directory and run this command there, one process")
     return 0
 
 

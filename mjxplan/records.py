@@ -16,6 +16,10 @@ Files written before this schema (the experiments' CSVs with method labels like
 verified on the ideal plant, one plant, in the compact envelope; the files written before
 network sets, whose searches used the networks trained on the ideal plant) are converted by
 ``python -m mjxplan.records upgrade FILE.csv ...``.
+
+Processes that wrote their own files (several hosts without a shared ``--out``) join them with
+``python -m mjxplan.records merge OUT.csv IN.csv ...`` (``merge``: a row whose key ``OUT.csv``
+holds already is skipped, so merging again adds nothing).
 """
 
 from __future__ import annotations
@@ -383,12 +387,42 @@ def upgrade(path: str | Path) -> int:
     return len(out)
 
 
+def merge(out: str | Path, inputs: Iterable[str | Path]) -> int:
+    """Appends to the records CSV ``out`` (created if missing) every row of ``inputs``, in
+    their order, whose resume key ``out`` and the rows before it do not hold; returns the rows
+    added. A file of another schema is a one-line ValueError (``read``)."""
+    seen = done_keys(out)
+    rows = [r for name in inputs for r in read(name)]
+    added = 0
+    for r in rows:
+        if key_of(r) not in seen:
+            seen.add(key_of(r))
+            append_row(out, FIELDS, [r[f] for f in FIELDS])
+            added += 1
+    return added
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m mjxplan.records upgrade FILE.csv ...``: converts result CSVs in place."""
+    """``python -m mjxplan.records upgrade FILE.csv ...``: converts result CSVs in place;
+    ``python -m mjxplan.records merge OUT.csv IN.csv ...``: joins the rows of the IN files
+    (one per process or host) into OUT, each search once."""
     p = argparse.ArgumentParser(prog="python -m mjxplan.records", description=main.__doc__)
-    p.add_argument("command", choices=["upgrade"])
+    p.add_argument("command", choices=["upgrade", "merge"])
     p.add_argument("files", nargs="+")
     args = p.parse_args(argv)
+    if args.command == "merge":
+        if len(args.files) < 2:
+            p.error("merge needs OUT.csv and at least one IN.csv")
+        missing = [f for f in args.files[1:] if not Path(f).exists()]
+        try:
+            if missing:
+                raise ValueError(f"{missing[0]} does not exist")
+            n = merge(args.files[0], args.files[1:])
+        except (OSError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"{args.files[0]}: {n} rows added")
+        return 0
     for name in args.files:
         try:
             n = upgrade(name)

@@ -5,6 +5,12 @@ from their docstrings), plus what only the CLI has: which terrains, the batching
 Per terrain it prints the outcome, writes ``envN_plan.json`` (``records.plan_json``), a top-down
 PNG (viz extra) and a row of ``results.csv`` (``records``; a rerun skips finished seeds);
 ``--video`` renders the verified plan as a GIF.
+
+Several processes (``--coordinator HOST:PORT --num-processes N --process-id I``,
+``mjxplan.distributed``): the seed list is partitioned (``distributed.share``), every process
+appends its rows to the same ``results.csv`` (a shared ``--out``; ``records.append`` locks) or
+to its own (``python -m mjxplan.records merge`` joins them); process 0 prints its own searches
+and, once every process is done (``distributed.barrier``), the summary over all of them.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mjxplan import cli
+from mjxplan import distributed
 from mjxplan import gait as gait_lib
 from mjxplan import networks
 from mjxplan import records
@@ -73,6 +80,7 @@ def parser() -> cli.Parser:
     p.add_argument("--video", metavar="FILE.gif",
                    help="render the verified plan as a GIF (one environment only; MuJoCo's "
                         "offscreen renderer, see mjxplan/video.py for the OpenGL needs)")
+    cli.add_distributed_arguments(p)
     return p
 
 
@@ -90,9 +98,13 @@ def picture(out: Path, name: str, terrain: terrain_lib.Terrain, r: SearchResult,
         pass
 
 
+def _quiet(*args, **kwargs) -> None:
+    """``print`` on the processes other than 0."""
+
+
 def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchResult,
-           setting: records.Setting, compile_s: float, draw: bool) -> None:
-    """Prints one search's outcome and writes its CSV row, plan JSON and picture."""
+           setting: records.Setting, compile_s: float, draw: bool, say=print) -> None:
+    """Prints (``say``) one search's outcome and writes its CSV row, plan JSON and picture."""
     import json
     name = "terrain" if seed is None else f"env{seed}"
     if seed is not None:
@@ -101,7 +113,7 @@ def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchR
         json.dumps(records.plan_json(r, terrain_lib.to_json(terrain), setting.meta(seed)))
         + "\n")
     err = "-" if math.isnan(r.contact_error) else f"{100 * r.contact_error:.2f} cm"
-    print(f"{name}: {'plan found and verified' if r.success else 'no plan found'}; "
+    say(f"{name}: {'plan found and verified' if r.success else 'no plan found'}; "
           f"{r.iterations} iterations, {r.verification_rollouts} verification rollouts "
           f"in {r.verification_calls} calls, {r.wall_seconds:.2f} s"
           + (f" (+ {compile_s:.1f} s compile)" if compile_s else "")
@@ -109,14 +121,17 @@ def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchR
           + (f", succeeded on {r.plant_success * setting.plants:.0f} of {setting.plants} plants"
              if r.success and setting.plants > 1 else ""), flush=True)
     if r.success:
-        print("  plan (stones FL FR RL RR): " + " -> ".join(
+        say("  plan (stones FL FR RL RR): " + " -> ".join(
             "(" + " ".join(str(int(x)) for x in row) + ")" for row in r.plan))
     if draw:
         picture(out, name, terrain, r, f"{name} {setting.gait} {setting.method}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    cli.start_distributed(p, args)          # before any JAX computation (terrain files too)
+    say = print if distributed.is_main() else _quiet
     try:
         search_config = cli.config_from_args(SearchConfig, args)
         gait_lib.get(args.gait)
@@ -124,11 +139,13 @@ def main(argv: list[str] | None = None) -> int:
             terrains = [(None, terrain_lib.load(args.terrain))]
         else:
             ratio = terrain_lib.check_ratio(args.size_ratio)
-            terrains = [(s, None) for s in cli.parse_seeds(args.env_seed)]
+            seeds = cli.parse_seeds(args.env_seed)
+            terrains = [(s, None) for s in seeds]
         if args.video and len(terrains) != 1:
             raise ValueError("--video needs a single environment (one --env-seed or --terrain)")
         if args.video and not args.video.lower().endswith(".gif"):
             raise ValueError(f"--video writes a GIF; give a .gif file name, got {args.video!r}")
+        terrains = distributed.share(terrains)       # this process's seeds
         out = Path(args.out)
         csv_path = out / "results.csv"
         done = records.done_keys(csv_path) if not args.terrain else set()
@@ -142,17 +159,17 @@ def main(argv: list[str] | None = None) -> int:
         todo = []
         for seed, terrain in terrains:
             if seed is not None and setting.key(seed) in done:
-                print(f"env {seed}: already in {csv_path}, skipped")
+                say(f"env {seed}: already in {csv_path}, skipped")
                 continue
             todo.append((seed, terrain if terrain is not None
                          else terrain_lib.from_seed(seed, ratio)))
-        print(f"verification: {config.plant} plant"
-              + (f" + {config.plants - 1} randomized (seed {config.plant_seed}), a candidate "
-                 f"passes on {config.quorum} of {config.plants}" if config.plants > 1 else "")
-              + f"; {search_config.kinematics_name} kinematic envelope; {config.networks} "
-                "networks", flush=True)
+        say(f"verification: {config.plant} plant"
+            + (f" + {config.plants - 1} randomized (seed {config.plant_seed}), a candidate "
+               f"passes on {config.quorum} of {config.plants}" if config.plants > 1 else "")
+            + f"; {search_config.kinematics_name} kinematic envelope; {config.networks} "
+              "networks", flush=True)
         cli.enable_compilation_cache()
-        num_stones = (terrains[0][1].num_stones if args.terrain
+        num_stones = (terrains[0][1].num_stones if args.terrain and terrains
                       else terrain_lib.TerrainConfig().num_stones)
         planner = Planner(config, num_stones=num_stones)
         planner.load_networks([search_config])
@@ -168,13 +185,17 @@ def main(argv: list[str] | None = None) -> int:
         results.append(r)
         seed, terrain = todo[i]
         report(out, seed, terrain, r, setting, planner.compile_seconds - reported[0],
-               not args.no_picture)
+               not args.no_picture, say)
         reported[0] = planner.compile_seconds
 
     t_start = time.perf_counter()
     planner.search_all([t for _, t in todo], search_config, batching.batch_envs, done_one)
     total = time.perf_counter() - t_start - planner.compile_seconds
-    if len(todo) > 1:
+    if distributed.process_count() > 1:
+        distributed.barrier("mjxplan.search: every share searched")
+        if not args.terrain:
+            summary(csv_path, setting, seeds, say)
+    elif len(todo) > 1:
         print(f"{sum(r.success for r in results)} / {len(todo)} plans found; {total:.1f} s "
               f"in total (compile apart: {planner.compile_seconds:.1f} s), "
               f"{batching.batch_envs} environment(s) per batch")
@@ -185,9 +206,21 @@ def main(argv: list[str] | None = None) -> int:
         except RuntimeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-    elif args.video:
+    elif args.video and todo:
         print("video: no verified plan to render", file=sys.stderr)
     return 0 if any_found or not todo else 1
+
+
+def summary(csv_path: Path, setting: records.Setting, seeds: list[int], say=print) -> None:
+    """Process 0's closing line over every process's searches of ``seeds`` in ``csv_path``
+    (the shared results file; rows of processes writing elsewhere are not counted)."""
+    keys = {setting.key(s) for s in seeds}
+    rows = [r for r in records.unique(records.read(csv_path)) if records.key_of(r) in keys]
+    say(f"{sum(r['success'] == '1' for r in rows)} / {len(rows)} plans found over "
+        f"{distributed.process_count()} processes; {len(rows)} of the {len(seeds)} seeds in "
+        f"{csv_path}" + ("" if len(rows) == len(seeds) else
+                         " (the others' rows are in their own --out: python -m "
+                         "mjxplan.records merge)"))
 
 
 if __name__ == "__main__":
