@@ -110,6 +110,16 @@ def test_robust_verdict_and_quorum():
     np.testing.assert_array_equal(all3.contact_error, [0, 3, 6])        # the first plant's
 
 
+def test_default_quorum_is_three_quarters_rounded_up():
+    """Robust verification's default quorum (the planner's too): 1 of 1, 6 of 8, 12 of 16."""
+    from mjxplan.search import PlannerConfig
+    assert [verify_lib.default_quorum(k) for k in (1, 2, 3, 8, 16)] == [1, 2, 3, 6, 12]
+    assert verify_lib.check_plants("nominal", 8, None) == 6
+    assert verify_lib.check_plants("nominal", 8, 8) == 8
+    assert PlannerConfig(plants=16).quorum == 12
+    assert PlannerConfig(plants=16, plant_quorum=16).quorum == 16
+
+
 @pytest.mark.parametrize("first,k,quorum,expect", [
     ("nominal", 0, None, "at least one plant"),
     ("nominal", 4, 5, "between 1 and the 4 plants"),

@@ -40,7 +40,7 @@ class PlannerConfig:
         same call, the first plant and plants - 1 randomized samples (the same for every
         candidate); the entry points choose it per backend (``cli.default_batching``).
       plant_quorum: a candidate passes when it succeeds on this many of its plants (None:
-        all of them).
+        ``verify.default_quorum``, three quarters of them rounded up).
       plant_seed: the key of the randomized plants.
       networks: the classifier and predictor: a shipped set (randomized, trained on
         randomized plants; ideal, trained on the ideal plant) or a directory of
@@ -67,7 +67,7 @@ class PlannerConfig:
     @property
     def quorum(self) -> int:
         """The plants a candidate must succeed on."""
-        return self.plants if self.plant_quorum is None else self.plant_quorum
+        return verify_lib.check_plants(self.plant, self.plants, self.plant_quorum)
 
 
 @dataclasses.dataclass(frozen=True)
