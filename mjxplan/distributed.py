@@ -30,7 +30,9 @@ JAX's own errors are what a wrong cluster set-up gives.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
 import socket
 import sys
 import time
@@ -120,15 +122,33 @@ def initialize(setup: Setup) -> None:
     jax.config.update("jax_cpu_collectives_implementation", "gloo")   # CPU processes
     if setup.auto:
         try:
-            jax.distributed.initialize(initialization_timeout=int(setup.timeout))
+            with _keep_sigterm():
+                jax.distributed.initialize(initialization_timeout=int(setup.timeout))
         except (ValueError, RuntimeError) as e:
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise SetupError(f"--distributed auto: no cluster set-up found ({first}); give "
                              "--coordinator, --num-processes and --process-id") from None
         return
     handshake(setup)
-    jax.distributed.initialize(setup.coordinator, setup.num_processes, setup.process_id,
-                               initialization_timeout=max(1, int(setup.timeout)))
+    with _keep_sigterm():
+        jax.distributed.initialize(setup.coordinator, setup.num_processes, setup.process_id,
+                                   initialization_timeout=max(1, int(setup.timeout)))
+
+
+@contextlib.contextmanager
+def _keep_sigterm():
+    """Keeps this process's SIGTERM handling across ``jax.distributed.initialize``, whose
+    preemption notifier otherwise catches SIGTERM and only logs it (measured: a collection
+    went on after ``kill``), so that ``timeout`` and schedulers still stop a process."""
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        yield
+    finally:
+        if previous is not None:
+            try:
+                signal.signal(signal.SIGTERM, previous)
+            except ValueError:                          # not the main thread
+                pass
 
 
 def handshake(setup: Setup) -> None:

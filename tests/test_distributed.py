@@ -10,6 +10,7 @@ per-device batch: ``collect``'s module docstring), the search with one process.
 
 import csv
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -30,8 +31,9 @@ TINY = ["--gait", "jump", "--transitions", "20", "--num-envs", "4", "--plan-leng
 TINY_CONFIG = collect.CollectConfig(gait="jump", transitions=20, num_envs=4, plan_length=2,
                                     seed=3)
 #: A cheap search: kinematic pruning, no adjustment (no networks), one rollout at most.
-SEARCH = ["--method", "kin", "--no-adjust", "--max-rollouts", "1", "--max-iterations", "200",
-          "--no-picture"]
+#: On the ideal plant, the experiments' (most first candidates pass there: exit status 0).
+SEARCH = ["--method", "kin", "--no-adjust", "--plant", "ideal", "--max-rollouts", "1",
+          "--max-iterations", "200", "--no-picture"]
 
 
 def _free_port() -> int:
@@ -59,15 +61,21 @@ def _start(module: str, args: list[str], n: int, port: int, logs: Path,
     return procs
 
 
-def _wait(procs, logs: Path, timeout: float = 1500) -> None:
-    for i, p in enumerate(procs):
-        try:
-            rc = p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            for q in procs:
-                q.kill()
-            raise AssertionError(f"process {i} hung:\n{(logs / f'p{i}.log').read_text()[-3000:]}")
-        assert rc == 0, f"process {i} exit {rc}:\n{(logs / f'p{i}.log').read_text()[-3000:]}"
+def _wait(procs, logs: Path, timeout: float = 1500, ok=(0,)) -> None:
+    """Waits for every process; each must exit with a status in ``ok`` (the others are
+    killed as soon as one does not)."""
+    try:
+        for i, p in enumerate(procs):
+            try:
+                rc = p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                rc = "none: it hung"
+            assert rc in ok, f"process {i} exit {rc}:\n{(logs / f'p{i}.log').read_text()[-3000:]}"
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
 
 
 def _one_line_error(r: subprocess.CompletedProcess, prog: str, expect: str) -> None:
@@ -284,8 +292,8 @@ def test_two_processes_collect_the_one_process_dataset(tmp_path, one_process_dat
 def test_a_killed_process_resumes_without_losing_or_repeating_a_round(tmp_path,
                                                                       one_process_dataset):
     """Process 1 is killed (SIGKILL) once it has written its part of the first round; the
-    job's other process is ended too (as a scheduler ends a job), then the same command runs
-    again: every round once, equal to the one-process dataset."""
+    job's other process is ended too (SIGTERM, as a scheduler ends a job), then the same
+    command runs again: every round once, equal to the one-process dataset."""
     out, logs = tmp_path / "ds", tmp_path / "logs"
     args = [*TINY, "--out", str(out)]
     procs = _start("mjxplan.collect", args, 2, _free_port(), logs)
@@ -297,8 +305,9 @@ def test_a_killed_process_resumes_without_losing_or_repeating_a_round(tmp_path,
     procs[1].send_signal(signal.SIGKILL)
     procs[1].wait()
     time.sleep(2)
-    procs[0].kill()
-    procs[0].wait()
+    if procs[0].poll() is None:                 # not yet ended by JAX for its lost peer
+        procs[0].send_signal(signal.SIGTERM)    # stops it (JAX's preemption notifier would
+        assert procs[0].wait(timeout=60) == -signal.SIGTERM   # only log it: distributed.py)
     written = sorted(p.name for p in out.glob("shard_*.npz"))
     assert collect.part_path(out, 0, 2, 4).name in written
     assert not (out / "shard_00002.npz").exists()                     # stopped mid-collection
@@ -319,7 +328,7 @@ def test_two_processes_search_the_one_process_rows(tmp_path):
     seeds = ["--env-seed", "0-3", *SEARCH]
     logs = tmp_path / "logs"
     _wait(_start("mjxplan.search", [*seeds, "--out", str(tmp_path / "two")], 2, _free_port(),
-                 logs), logs)
+                 logs), logs, ok=(0, 1))                  # 1: no plan among its seeds
     r = subprocess.run([sys.executable, "-m", "mjxplan.search", *seeds, "--out",
                         str(tmp_path / "one")], cwd=ROOT, env=_env(2), capture_output=True,
                        text=True, timeout=1500)
@@ -329,4 +338,5 @@ def test_two_processes_search_the_one_process_rows(tmp_path):
     p0, p1 = (logs / "p0.log").read_text(), (logs / "p1.log").read_text()
     found = sum(row[records.FIELDS.index("success")] == "1" for row in one)
     assert f"{found} / 4 plans found over 2 processes; 4 of the 4 seeds in" in p0, p0
-    assert "env0:" in p0 and "env1:" not in p0 and "env" not in p1, (p0, p1)
+    searched = lambda log: re.findall(r"^env(\d+): ", log, re.M)      # noqa: E731
+    assert searched(p0) == ["0", "2"] and searched(p1) == [], (p0, p1)   # process 0 prints
