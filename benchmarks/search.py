@@ -110,8 +110,9 @@ def main(argv=None) -> None:
          "sum of per-seed wall s", "run s (compile apart)", "process s (incl. compile)",
          "contact err cm (mean, found plans)", "iterations (mean, found plans)"], rows,
         notes=f"Seeds {args.seeds}; variant gait:ratio:method:adjust:alpha:beta[:kinematics"
-              "[:K[:plant[:networks]]]]; plants: mjxplan/plant.py (a candidate passes on all K: "
-              "the plant named and K - 1 randomized samples); networks: the shipped set named "
+              "[:K[:plant[:networks]]]] (K may be KqQ); plants: mjxplan/plant.py (K of them: the "
+              "plant named and K - 1 randomized samples; a candidate passes on its quorum, "
+              "default verify.default_quorum); networks: the shipped set named "
               "(mjxplan/networks.py NETWORK_SETS) or a train --out directory; batch-envs "
               f"{args.batch_envs or 'default (cli.default_batching)'}; max-candidates "
               f"{args.max_candidates or 'default (cli.default_batching)'}; max-rollouts "
