@@ -540,6 +540,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ninterrupted: finished shards in {args.out} are kept; rerun the same "
               "command to resume", file=sys.stderr)
         return 130
+    except jax.errors.JaxRuntimeError as e:
+        if distributed.process_count() == 1:
+            raise
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"error: the collection across {distributed.process_count()} processes "
+              f"stopped, another process failed or was killed? ({first[:300]}); the parts "
+              f"written in {args.out} are kept: rerun the same command on every process to "
+              "resume", file=sys.stderr)
+        return 1
     if not distributed.is_main():
         return 0                                   # process 0 reports
     if s["new_shards"] == 0 and s["complete"]:

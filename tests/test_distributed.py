@@ -30,9 +30,9 @@ TINY = ["--gait", "jump", "--transitions", "20", "--num-envs", "4", "--plan-leng
         "--seed", "3", "--no-progress"]
 TINY_CONFIG = collect.CollectConfig(gait="jump", transitions=20, num_envs=4, plan_length=2,
                                     seed=3)
-#: A cheap search: kinematic pruning, no adjustment (no networks), one rollout at most.
-#: On the ideal plant, the experiments' (most first candidates pass there: exit status 0).
-SEARCH = ["--method", "kin", "--no-adjust", "--plant", "ideal", "--max-rollouts", "1",
+#: A cheap search: kinematic pruning, no adjustment (no networks), three rollouts at most, on
+#: the ideal plant (the experiments'; measured: with one rollout, seeds 0-3 all ended unsolved).
+SEARCH = ["--method", "kin", "--no-adjust", "--plant", "ideal", "--max-rollouts", "3",
           "--max-iterations", "200", "--no-picture"]
 
 
@@ -292,8 +292,8 @@ def test_two_processes_collect_the_one_process_dataset(tmp_path, one_process_dat
 def test_a_killed_process_resumes_without_losing_or_repeating_a_round(tmp_path,
                                                                       one_process_dataset):
     """Process 1 is killed (SIGKILL) once it has written its part of the first round; the
-    job's other process is ended too (SIGTERM, as a scheduler ends a job), then the same
-    command runs again: every round once, equal to the one-process dataset."""
+    job's other process stops too, then the same command runs again: every round once, equal
+    to the one-process dataset."""
     out, logs = tmp_path / "ds", tmp_path / "logs"
     args = [*TINY, "--out", str(out)]
     procs = _start("mjxplan.collect", args, 2, _free_port(), logs)
@@ -304,10 +304,17 @@ def test_a_killed_process_resumes_without_losing_or_repeating_a_round(tmp_path,
         time.sleep(0.05)
     procs[1].send_signal(signal.SIGKILL)
     procs[1].wait()
-    time.sleep(2)
-    if procs[0].poll() is None:                 # not yet ended by JAX for its lost peer
-        procs[0].send_signal(signal.SIGTERM)    # stops it (JAX's preemption notifier would
-        assert procs[0].wait(timeout=60) == -signal.SIGTERM   # only log it: distributed.py)
+    # Process 0 stops too, as JAX decides (measured, both): its next round fails (a one-line
+    # error), or it waits until JAX's heartbeat timeout (100 s) aborts it from C++.
+    try:
+        rc = procs[0].wait(timeout=150)
+        log = (logs / "p0.log").read_text()
+        assert rc == -signal.SIGABRT and "heartbeat timeout" in log or rc == 1 and (
+            "\nerror: the collection across 2 processes stopped" in log
+            and "Traceback" not in log), (rc, log[-3000:])
+    except subprocess.TimeoutExpired:           # or a scheduler ends it: SIGTERM stops it
+        procs[0].send_signal(signal.SIGTERM)    # (JAX's preemption notifier only logged it)
+        assert procs[0].wait(timeout=60) == -signal.SIGTERM
     written = sorted(p.name for p in out.glob("shard_*.npz"))
     assert collect.part_path(out, 0, 2, 4).name in written
     assert not (out / "shard_00002.npz").exists()                     # stopped mid-collection
@@ -340,3 +347,27 @@ def test_two_processes_search_the_one_process_rows(tmp_path):
     assert f"{found} / 4 plans found over 2 processes; 4 of the 4 seeds in" in p0, p0
     searched = lambda log: re.findall(r"^env(\d+): ", log, re.M)      # noqa: E731
     assert searched(p0) == ["0", "2"] and searched(p1) == [], (p0, p1)   # process 0 prints
+
+
+def test_experiments_run_this_process_share_and_count_every_process(monkeypatch, capsys):
+    """``sweep.run_share``: process 1 of 2 runs the seeds 1, 3, ... of every cell, prints
+    nothing, and returns the searches of both processes (gathered)."""
+    import argparse
+
+    from experiments import sweep
+    calls = []
+
+    def run(cells, seeds, csv_path, *options, progress):
+        calls.append((cells, seeds, options))
+        progress("a line process 1 must not print")
+        return len(cells) * len(seeds)
+    monkeypatch.setattr(sweep, "run", run)
+    monkeypatch.setattr(distributed, "process_index", lambda: 1)
+    monkeypatch.setattr(distributed, "process_count", lambda: 2)
+    monkeypatch.setattr(distributed, "allgather", lambda v: np.stack([v + 5, v]))
+    args = argparse.Namespace(batch_envs=None, max_iterations=50, max_candidates=1,
+                              max_rollouts=None)
+    cells = [sweep.Cell("jump", 0.5, "kin"), sweep.Cell("jump", 0.5, "dyn")]
+    assert sweep.run_share(cells, list(range(7)), Path("x.csv"), args) == 2 * 3 + (2 * 3 + 5)
+    assert calls == [(cells, [1, 3, 5], (None, 50, 1, None))]
+    assert capsys.readouterr().out == ""
