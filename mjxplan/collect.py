@@ -359,7 +359,8 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True,
             max_rounds: int | None = None, num_devices: int | None = None) -> dict[str, Any]:
     """Collects (or resumes) a dataset into ``out``; returns the summary. With several
     processes (``distributed``) every process calls it with the same arguments: each writes
-    the part of every round its devices hold, and process 0 joins the parts at the end.
+    the part of every round its devices hold, and process 0 joins the parts at the end (and
+    alone returns the dataset's statistics; the others, the run's counts).
 
     Args:
       max_rounds: stop after this many new rounds (tests use it to simulate an interruption).
@@ -424,7 +425,8 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True,
         merge_parts(out, config)
     distributed.barrier("mjxplan.collect: parts merged")
     wall = time.perf_counter() - t_start
-    summary = summarize(out)
+    # Process 0's: the others' --out may be their own disks, holding parts and no manifest.
+    summary = summarize(out) if distributed.is_main() else {}
     kind = devices[0].device_kind
     summary.update(new_shards=len(todo), wall_seconds=wall,
                    compile_seconds=compile_seconds,
@@ -548,7 +550,7 @@ def main(argv: list[str] | None = None) -> int:
               f"stopped, another process failed or was killed? ({first[:300]}); the parts "
               f"written in {args.out} are kept: rerun the same command on every process to "
               "resume", file=sys.stderr)
-        return 1
+        distributed.abandon(1)
     if not distributed.is_main():
         return 0                                   # process 0 reports
     if s["new_shards"] == 0 and s["complete"]:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import signal
 import socket
 import sys
@@ -323,6 +324,16 @@ def barrier(name: str, timeout: float = BARRIER_TIMEOUT) -> None:
     n = _BARRIERS[name] = _BARRIERS.get(name, -1) + 1
     jax_distributed.global_state.client.wait_at_barrier(f"mjxplan:{name}:{n}",
                                                         int(timeout * 1000))
+
+
+def abandon(status: int) -> None:
+    """Ends this process at once with ``status``, once another process has died: at a normal
+    exit ``jax.distributed.shutdown`` waits for every process at its shutdown barrier, and
+    with one dead, JAX's heartbeat timeout (100 s) then aborts this one from C++ with a stack
+    trace (measured, jax 0.10.2)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 def allgather(values: np.ndarray) -> np.ndarray:

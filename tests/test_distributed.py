@@ -304,17 +304,17 @@ def test_a_killed_process_resumes_without_losing_or_repeating_a_round(tmp_path,
         time.sleep(0.05)
     procs[1].send_signal(signal.SIGKILL)
     procs[1].wait()
-    # Process 0 stops too, as JAX decides (measured, both): its next round fails (a one-line
-    # error), or it waits until JAX's heartbeat timeout (100 s) aborts it from C++.
+    # Process 0 stops too, as JAX decides: measured, its next round fails (Gloo: connection
+    # reset), a one-line error and exit 1 at once (distributed.abandon).
     try:
         rc = procs[0].wait(timeout=150)
         log = (logs / "p0.log").read_text()
-        assert rc == -signal.SIGABRT and "heartbeat timeout" in log or rc == 1 and (
-            "\nerror: the collection across 2 processes stopped" in log
-            and "Traceback" not in log), (rc, log[-3000:])
-    except subprocess.TimeoutExpired:           # or a scheduler ends it: SIGTERM stops it
-        procs[0].send_signal(signal.SIGTERM)    # (JAX's preemption notifier only logged it)
-        assert procs[0].wait(timeout=60) == -signal.SIGTERM
+        assert rc == 1 and "\nerror: the collection across 2 processes stopped" in log, (
+            rc, log[-3000:])
+        assert "Traceback" not in log and "heartbeat timeout" not in log, log[-3000:]
+    except subprocess.TimeoutExpired:           # or it waits: a scheduler ends it, SIGTERM
+        procs[0].send_signal(signal.SIGTERM)    # stops it (JAX's preemption notifier only
+        assert procs[0].wait(timeout=60) == -signal.SIGTERM          # logged it)
     written = sorted(p.name for p in out.glob("shard_*.npz"))
     assert collect.part_path(out, 0, 2, 4).name in written
     assert not (out / "shard_00002.npz").exists()                     # stopped mid-collection
