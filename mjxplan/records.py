@@ -411,10 +411,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("files", nargs="+")
     args = p.parse_args(argv)
     if args.command == "merge":
-        if len(args.files) < 2:
-            p.error("merge needs OUT.csv and at least one IN.csv")
         missing = [f for f in args.files[1:] if not Path(f).exists()]
         try:
+            if len(args.files) < 2:
+                raise ValueError("merge needs OUT.csv and at least one IN.csv")
             if missing:
                 raise ValueError(f"{missing[0]} does not exist")
             n = merge(args.files[0], args.files[1:])
