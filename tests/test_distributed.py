@@ -248,8 +248,9 @@ def test_records_merge_joins_per_process_files_once(tmp_path):
 #: ``jax.devices()[0]``, process 0's device; on every other process the models are then
 #: arrays it cannot read ("Closing over jax.Array that spans non-addressable devices"). With
 #: ``device=jax.local_devices()[0]`` there (robot.py, not part of this change) the three tests
-#: below passed on a copy of the tree: the two-process dataset equal bit for bit to the
-#: one-process one.
+#: below passed on a copy of the tree (2-core CPU shared with other jobs: collection and kill
+#: 15.5 min together, kill and search 17.5 min): the two-process dataset equal bit for bit to
+#: the one-process one, the search rows equal (seeds 0-3 all unsolved within 3 rollouts there).
 NEEDS_LOCAL_MODELS = pytest.mark.xfail(
     strict=True, reason="robot.load puts the MJX models on jax.devices()[0] (process 0's "
                         "device): unreadable on process 1 until robot.py passes "
