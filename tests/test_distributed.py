@@ -372,3 +372,30 @@ def test_experiments_run_this_process_share_and_count_every_process(monkeypatch,
     assert sweep.run_share(cells, list(range(7)), Path("x.csv"), args) == 2 * 3 + (2 * 3 + 5)
     assert calls == [(cells, [1, 3, 5], (None, 50, 1, None))]
     assert capsys.readouterr().out == ""
+
+
+_JOIN = """
+import sys, time
+from mjxplan import distributed
+distributed.initialize(distributed.Setup(sys.argv[1], 2, int(sys.argv[2]), timeout=60))
+print("joined", flush=True)
+time.sleep(300)
+"""
+
+
+def test_sigterm_still_stops_a_joined_process():
+    """After ``jax.distributed.initialize`` (whose preemption notifier only logs SIGTERM),
+    SIGTERM ends the process: ``distributed.initialize`` restored its handling."""
+    addr = f"localhost:{_free_port()}"
+    procs = [subprocess.Popen([sys.executable, "-c", _JOIN, addr, str(i)], cwd=ROOT,
+                              env=_env(1), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                              text=True) for i in (0, 1)]
+    try:
+        for p in procs:
+            assert p.stdout.readline().strip() == "joined"
+        procs[0].send_signal(signal.SIGTERM)
+        assert procs[0].wait(timeout=30) == -signal.SIGTERM
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
