@@ -477,7 +477,9 @@ def load(scene: str = "flat", num_stones: int = 0) -> Robot:
     lossy = copy.deepcopy(m)
     lossy.dof_frictionloss[ids.joint_dof.ravel()] = 0.2
     with contextlib.redirect_stdout(io.StringIO()):
-        mx, mx_lossy = mjx.put_model(m), mjx.put_model(lossy)
+        # On this process's own device: with jax.distributed, jax.devices()[0] (put_model's
+        # default) is process 0's, which the other processes cannot read.
+        mx, mx_lossy = (mjx.put_model(x, device=jax.local_devices()[0]) for x in (m, lossy))
     return Robot(
         mj_model=m,
         mjx_model=mx,

@@ -244,17 +244,10 @@ def test_records_merge_joins_per_process_files_once(tmp_path):
 # --------------------------------------------------------------------------------------------
 # Two processes against one (slow: each process compiles).
 
-#: Measured: ``robot.load`` places its MJX models with ``mjx.put_model(m)``, which picks
-#: ``jax.devices()[0]``, process 0's device; on every other process the models are then
-#: arrays it cannot read ("Closing over jax.Array that spans non-addressable devices"). With
-#: ``device=jax.local_devices()[0]`` there (robot.py, not part of this change) the three tests
-#: below passed on a copy of the tree (2-core CPU shared with other jobs: collection and kill
-#: 15.5 min together, kill and search 17.5 min): the two-process dataset equal bit for bit to
-#: the one-process one, the search rows equal (seeds 0-3 all unsolved within 3 rollouts there).
-NEEDS_LOCAL_MODELS = pytest.mark.xfail(
-    strict=True, reason="robot.load puts the MJX models on jax.devices()[0] (process 0's "
-                        "device): unreadable on process 1 until robot.py passes "
-                        "device=jax.local_devices()[0] to mjx.put_model")
+# robot.load places its MJX models on this process's device (jax.local_devices()[0]): with
+# put_model's default, jax.devices()[0], process 1 could not read them (measured). The three
+# tests below passed on a copy of the tree with that change (2-core CPU shared with other jobs:
+# collection and kill 15.5 min together, kill and search 17.5 min).
 
 
 @pytest.fixture(scope="module")
@@ -278,7 +271,6 @@ def _assert_same_dataset(out: Path, reference: dict) -> None:
 
 
 @pytest.mark.slow
-@NEEDS_LOCAL_MODELS
 def test_two_processes_collect_the_one_process_dataset(tmp_path, one_process_dataset):
     out, logs = tmp_path / "ds", tmp_path / "logs"
     _wait(_start("mjxplan.collect", [*TINY, "--out", str(out)], 2, _free_port(), logs), logs)
@@ -289,7 +281,6 @@ def test_two_processes_collect_the_one_process_dataset(tmp_path, one_process_dat
 
 
 @pytest.mark.slow
-@NEEDS_LOCAL_MODELS
 def test_a_killed_process_resumes_without_losing_or_repeating_a_round(tmp_path,
                                                                       one_process_dataset):
     """Process 1 is killed (SIGKILL) once it has written its part of the first round; the
@@ -331,7 +322,6 @@ def _rows(path: Path) -> list[tuple]:
 
 
 @pytest.mark.slow
-@NEEDS_LOCAL_MODELS
 def test_two_processes_search_the_one_process_rows(tmp_path):
     seeds = ["--env-seed", "0-3", *SEARCH]
     logs = tmp_path / "logs"
