@@ -117,10 +117,10 @@ def robot_state(robot: Robot, d: mjx.Data) -> RobotState:
     """The controller's view of an MJX data (one robot), measured exactly: its position and
     velocity, its feet's contacts, the controller model's terms there."""
     return measurement.exact_state(robot, d.qpos, d.qvel,
-                                   _geom_touching(robot, d, robot.ids.foot_geom))
+                                   geom_touching(robot, d, robot.ids.foot_geom))
 
 
-def _geom_touching(robot: Robot, d: mjx.Data, geoms: np.ndarray) -> jax.Array:
+def geom_touching(robot: Robot, d: mjx.Data, geoms: np.ndarray) -> jax.Array:
     """[len(geoms)] bool: each geom has an active contact (penetration) with the world."""
     contact = d._impl.contact
     active = contact.dist < 0.0                                          # [C]
@@ -132,7 +132,7 @@ def _geom_touching(robot: Robot, d: mjx.Data, geoms: np.ndarray) -> jax.Array:
 def body_collision(robot: Robot, d: mjx.Data) -> jax.Array:
     """[] bool the collision test of one instant: a non-foot robot geom
     (``robot.ids.body_collision_geoms``) has a penetrating contact with the ground or a stone."""
-    return jnp.any(_geom_touching(robot, d, robot.ids.body_collision_geoms))
+    return jnp.any(geom_touching(robot, d, robot.ids.body_collision_geoms))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -280,7 +280,7 @@ def _measure(robot: Robot, plant: plant_lib.Plant, d: mjx.Data, key: jax.Array,
     measurement's own (the first one). The ideal plant is the controller's model measured
     exactly: the simulator's data already holds the model's terms at the previous state.
     """
-    contact = _geom_touching(robot, d, robot.ids.foot_geom)
+    contact = geom_touching(robot, d, robot.ids.foot_geom)
     if plant.exact:
         held = measurement.data_terms(robot, d)
         return measurement.robot_state(robot, d.qpos, d.qvel, contact, held), held

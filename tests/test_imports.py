@@ -22,7 +22,8 @@ MAX_LINES = 600
 #: ``__main__``, that may import the edge modules (``cli``, ``viz``, ``video``): none today
 #: (the search CLI is ``mjxplan/search/__main__.py``).
 MAIN_ONLY_MODULES = frozenset()
-ENTRY_MODULES = frozenset({"mjxplan.collect", "mjxplan.train", "mjxplan.stand"}) | MAIN_ONLY_MODULES
+ENTRY_MODULES = frozenset({"mjxplan.collect", "mjxplan.train", "mjxplan.stand", "mjxplan.rl.train",
+                           "mjxplan.rl.evaluate"}) | MAIN_ONLY_MODULES
 EDGE_MODULES = frozenset({"mjxplan.cli", "mjxplan.viz", "mjxplan.video"})
 
 #: What ``terrain`` may import: it sits below the controller and the verification.

@@ -1,9 +1,10 @@
 """The planner (``mjxplan.search.planner``): searches with MJX verification on hand-made
 terrains, lock-step batches, budgets, and the learned path on the shipped checkpoints.
 
-The kinematic planner's verification is compiled once for the module (``kin`` without
-adjustment, 1 plan per call, plans of up to 2 transitions); the learned one (``dyn`` with
-adjustment) once more.
+One planner serves the module: the jump with learned target adjustment on the shipped
+predictor, 1 plan per call, plans of up to 2 transitions, its verification compiled once;
+``kin`` and ``dyn`` searches share it (the method is a search setting). The lock-step test
+compiles one batch of 2 (the slow one a second, of 1).
 """
 
 import numpy as np
@@ -13,7 +14,7 @@ from hand_terrains import GOAL, START, one_step_terrain
 from mjxplan import terrain as terrain_lib
 from mjxplan.search import Planner, PlannerConfig, SearchConfig
 
-PLANNER = PlannerConfig(adjust=False, max_candidates=1, max_transitions=2)
+PLANNER = PlannerConfig(gait="jump", adjust=True, max_candidates=1, max_transitions=2)
 KIN = SearchConfig(method="kin", max_iterations=200)
 
 
@@ -48,13 +49,9 @@ def test_verification_budget_ends_the_search(planner):
     assert r.iterations < KIN.max_iterations
 
 
-def test_search_many_matches_one_by_one(planner):
-    """Lock-step searches with batched verification across terrains give the one-by-one
-    results (plan found where it exists, none where the goal is out of reach), with more
-    terrains than run at once (2: the next takes a finished one's place), a smaller batch for
-    the last round (1) and a config per terrain."""
+def _check_lock_step(planner, sizes):
     near, far = (terrain_lib.from_json(one_step_terrain(f)) for f in (0.0, 1.0))
-    for size in (2, 1):
+    for size in sizes:
         planner.compile_many(near, size)
     other = SearchConfig(method="kin", max_iterations=150)
     seen = []
@@ -71,6 +68,21 @@ def test_search_many_matches_one_by_one(planner):
     assert planner.search_many([], KIN) == []
 
 
+def test_search_many_matches_one_by_one(planner):
+    """Lock-step searches with batched verification across terrains give the one-by-one
+    results (plan found where it exists, none where the goal is out of reach), with more
+    terrains than run at once (2: the next takes a finished one's place), the last round's
+    single search padded to the compiled batch of 2, and a config per terrain."""
+    _check_lock_step(planner, (2,))
+
+
+@pytest.mark.slow
+def test_search_many_takes_the_smallest_compiled_batch(planner):
+    """As above with batches of 2 and 1 compiled: the last round runs in the batch of 1."""
+    _check_lock_step(planner, (2, 1))
+    assert sorted(planner._verify_many) == [1, 2]
+
+
 def test_search_configs_share_the_compiled_functions(planner):
     near = terrain_lib.from_json(one_step_terrain())
     planner.compile(near)
@@ -79,17 +91,16 @@ def test_search_configs_share_the_compiled_functions(planner):
     assert r.success and planner.compile_seconds == before
 
 
-def test_learned_search_with_adjustment_on_the_shipped_checkpoints():
+def test_learned_search_with_adjustment_on_the_shipped_checkpoints(planner):
     """``dyn`` pruning and learned target adjustment (jump classifier and predictor as
     shipped) find and verify the one-step plan; the learned scoring pruned nothing it
     needed."""
-    p = Planner(PlannerConfig(gait="jump", adjust=True, max_transitions=2), num_stones=8)
-    r = p.search(terrain_lib.from_json(one_step_terrain()),
-                 SearchConfig(method="dyn", alpha=0.2, beta=0.4, max_iterations=100))
+    r = planner.search(terrain_lib.from_json(one_step_terrain()),
+                       SearchConfig(method="dyn", alpha=0.2, beta=0.4, max_iterations=100))
     assert r.success, r
     np.testing.assert_array_equal(r.plan, [GOAL])
     assert r.contact_error < 0.02
-    assert p.classifier is not None and p.residual_fn is not None
+    assert planner.classifier is not None and planner.residual_fn is not None
 
 
 def test_configs_check_their_values():

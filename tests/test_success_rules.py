@@ -87,7 +87,7 @@ def test_a_hip_resting_on_a_stone_edge_is_a_collision(stones):
     def judge(t):
         d = rollout.init_data(stones, qpos, model=terrain_lib.world_model(stones, t))
         body = stones.ids.body_collision_geoms
-        return rollout.body_collision(stones, d), rollout._geom_touching(stones, d, body)
+        return rollout.body_collision(stones, d), rollout.geom_touching(stones, d, body)
 
     collided, touching = jax.device_get(jax.jit(jax.vmap(judge))(both))
     body = stones.ids.body_collision_geoms

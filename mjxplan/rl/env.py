@@ -1,0 +1,453 @@
+"""A stepping-stone environment for a PPO policy on our Go2, plant and terrains (issue 24).
+
+``SteppingStones`` is a ``brax.envs.base.Env``: ``reset(rng) -> State`` and ``step(state,
+action) -> State`` are pure functions of one environment (``jit`` them; ``vmap`` them, or wrap
+the env with ``wrap_for_training`` as brax's ``ppo.train(wrap_env_fn=...)`` does). It is the
+baseline of the paper's Fig. 3 (a policy trained as in Zhang et al. 2023, *Learning agile
+locomotion on risky terrains*), built on the same pieces the planner is verified with:
+
+- **Robot and scene**: ``robot.load(num_stones=S)``; each episode's terrain is written into
+  the model's per-world fields (``terrain.world_model``), so one compiled step serves every
+  terrain of a batch.
+- **Plant** (DESIGN.md §3b): each episode draws its own plant (``EnvConfig.plant``:
+  ``randomized``, the default for training: ``plant.sample``; ``nominal``, the evaluation's;
+  ``ideal``), written into the scene by ``plant.scene_model``; the policy's torques reach the
+  joints through ``plant.actuate`` (actuation delay, torque limits and the motor speed
+  envelope) and the policy observes ``plant.sense``'s noisy state.
+- **Terrain**: each episode draws a terrain from ``terrain.make(key, ratio)``; the robot starts
+  standing on the start stones (``terrain.start_qpos``, at rest, no PD hold). The curriculum
+  parameters are ``EnvConfig.ratio`` (stone size) and ``EnvConfig.layout``: ``everywhere``
+  (no stone removed, Zhang et al.'s pre-training) or ``experiments`` (the sweep's layout: 9
+  stones removed). They are static: a curriculum stage is a training run on the same
+  checkpoint directory with other values (``mjxplan.rl.train``).
+
+Observations ``[O]`` (``observation_size``; Zhang et al.'s proprioception plus the terrain
+around the robot, here the nearest stones rather than a height scan, since our terrain *is* a
+list of stones), all from the measured (noisy) state, positions in the base frame:
+
+    joint angles - home pose [12], the episode's standing pose - home pose [12], joint speeds
+    x 0.1 [12], gravity direction [3], base angular velocity x 0.25 [3], base linear
+    velocity [3], previous action [12], the K = ``num_stones_obs`` present stones nearest the
+    base: top centre (x, y, z) and side [K, 4], the four goal stones' top centres [4, 3].
+
+Actions ``[12]`` in [-1, 1] (brax's tanh-normal policy): joint position targets ``q_stand +
+action_scale * action``, tracked by a joint PD (``kp``, ``kd``) at every physics step on the
+joints' true angles and speeds (the Go2's PD runs in its motor drivers on the encoders), the
+torques clipped to the plant's torque limits and then by ``plant.actuate`` (delay, speed
+envelope). ``control_dt`` / the physics step physics steps per action (10: 50 Hz).
+``q_stand`` is the episode's standing pose, ``terrain.start_qpos``'s joint angles on its start
+stones (the pose verification holds before a plan), so the zero action stands still where the
+episode starts; offsets from the fixed home pose instead dragged the feet off 7 cm stones
+(measured: seed 1 at ratio 0.50 fell within 50 actions of zero action).
+
+Rewards per action (ours, in the spirit of Zhang et al.'s: progress toward the goal, staying
+on stones, no body contact, smooth actions; weights in ``EnvConfig``):
+
+    w_progress * (base-to-goal distance decrease) / control_dt
+    + w_goal * (fraction of feet on their goal stone) + w_success at success
+    - w_termination at a failure (fall, body contact, a foot off the stone tops, NaN)
+    - w_torque * mean over the physics steps of sum(torque^2)
+    - w_action_rate * sum((action - previous action)^2)
+
+where the goal base position is the goal stones' centroid less the nominal stance's (as
+``terrain.start_qpos`` places the base on the start stones).
+
+Episode end and success, with the verification's tests and their settings
+(``verify.default_verify_config("trot")``, ``rollout.RolloutConfig``):
+
+- failure: ``rollout.body_collision`` (a non-foot geom touches ground or a stone),
+  ``rollout.is_fallen`` (tilt over 0.5 rad, or the base less than ``min_base_height`` above
+  the stones under the feet), a non-finite state, or a foot in contact that is not on a stone
+  top (``terrain.on_stones`` of the stone under it, ``top_tolerance``): the policy's analogue
+  of verification's "every foot lands on the top face of its stone", so a foot on the ground
+  between stones or on a stone's side ends the episode;
+- success: ``verify.goal_held`` at the last ``goal_checks`` (3) checks, one ``check_period``
+  apart: the four feet's contact points on the goal stones' top faces and no failure since
+  (which the termination rule guarantees). Verification's slip rule (2 cm per stance) is not
+  applied: a policy has no planned stances to measure it against.
+
+``metrics`` (summed over episodes by brax's ``EpisodeWrapper``): ``success``, ``failure``,
+``progress`` (m), ``on_goal``.
+
+Episodes are reset with a **fresh** terrain and plant (``ResampleAutoReset``), not to the
+first state as brax's ``AutoResetWrapper`` does: each episode its own sample. Under ``vmap`` a
+reset (terrain, plant, inverse kinematics, observation; no physics: the next step's
+``mjx.step`` runs the forward pass) is computed for every environment at every step and kept
+where an episode ended.
+
+Shape legend: ``O`` observation size, ``K`` observed stones, ``S`` stones, ``N`` physics steps
+per action, ``B`` batch.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import io
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxplan import geometry
+from mjxplan import plant as plant_lib
+from mjxplan import robot as robot_lib
+from mjxplan import rollout as rollout_lib
+from mjxplan import terrain as terrain_lib
+from mjxplan import verify as verify_lib
+from mjxplan.robot import Robot, mjx
+
+with contextlib.redirect_stdout(io.StringIO()):
+    # brax imports mujoco.mjx's optional Warp backend, which prints a notice on stdout.
+    from brax.envs import base as brax_base
+    from brax.envs.wrappers import training as brax_training
+
+#: Terrain layouts of the curriculum (``EnvConfig.layout``).
+LAYOUTS = ("everywhere", "experiments")
+#: Actions per policy step (the leg joints).
+ACTION_SIZE = 12
+
+
+class EnvError(ValueError):
+    """An environment setting that cannot be used (the message is one line)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The environment's static settings (the defaults: the first curriculum stage).
+
+    Attributes:
+      ratio: stone side / 0.14 m of the episodes' terrains (``terrain.RATIO_RANGE``).
+      layout: everywhere (no stone removed) or experiments (the sweep's 9 removed stones).
+      plant: the episodes' plant: randomized (each episode its own sample), nominal or ideal.
+      num_stones_obs: K, the nearest present stones observed.
+      control_dt: seconds per action (a multiple of the 2 ms physics step).
+      action_scale: joint target offset per unit action (rad).
+      kp: joint PD stiffness (N m / rad).
+      kd: joint PD damping (N m s / rad).
+      check_period: seconds between goal checks (success: ``goal_checks`` in a row).
+      w_progress: weight of the base's approach to the goal (per m/s).
+      w_goal: weight of the fraction of feet on their goal stones (per action).
+      w_success: reward at success.
+      w_termination: penalty at a failure (fall, body contact, foot off the stone tops).
+      w_torque: penalty per N^2 m^2 of summed squared torques.
+      w_action_rate: penalty per unit of summed squared action change.
+    """
+
+    ratio: float = 0.9
+    layout: str = "everywhere"
+    plant: str = "randomized"
+    num_stones_obs: int = 12
+    control_dt: float = 0.02
+    action_scale: float = 0.3
+    kp: float = robot_lib.HOLD_KP
+    kd: float = robot_lib.HOLD_KD
+    check_period: float = 0.5
+    w_progress: float = 1.0
+    w_goal: float = 0.5
+    w_success: float = 10.0
+    w_termination: float = 5.0
+    w_torque: float = 2e-5
+    w_action_rate: float = 0.01
+
+    def __post_init__(self):
+        check(self)
+
+
+def check(config: EnvConfig) -> EnvConfig:
+    """``config`` if usable; else a one-line ``EnvError``."""
+    try:
+        terrain_lib.check_ratio(config.ratio)
+        plant_lib.check_kind(config.plant)
+    except ValueError as e:
+        raise EnvError(str(e)) from None
+    if config.layout not in LAYOUTS:
+        raise EnvError(f"unknown layout {config.layout!r}; expected one of {', '.join(LAYOUTS)}")
+    n = terrain_lib.TerrainConfig().num_stones - terrain_lib.TerrainConfig().removed
+    if not 1 <= config.num_stones_obs <= n:
+        raise EnvError(f"num_stones_obs must be between 1 and {n}, got {config.num_stones_obs}")
+    steps = config.control_dt / 0.002
+    if config.control_dt <= 0 or abs(steps - round(steps)) > 1e-6:
+        raise EnvError(f"control_dt must be a positive multiple of 0.002 s, got "
+                       f"{config.control_dt}")
+    if config.check_period < config.control_dt:
+        raise EnvError(f"check_period {config.check_period} is shorter than control_dt")
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise EnvError(f"{f.name} must be finite, got {v}")
+    return config
+
+
+def terrain_config(config: EnvConfig) -> terrain_lib.TerrainConfig:
+    """The terrain generator of ``config.layout``."""
+    base = terrain_lib.TerrainConfig()
+    return base if config.layout == "experiments" else dataclasses.replace(base, removed=0)
+
+
+def observation_size(config: EnvConfig) -> int:
+    """O: 12 + 12 + 12 + 3 + 3 + 3 + 12 + 4 K + 12."""
+    return 69 + 4 * config.num_stones_obs
+
+
+class SteppingStones(brax_base.Env):
+    """The stepping-stone environment (see the module docstring).
+
+    ``state.pipeline_state`` is the plant's ``mjx.Data``; ``state.info`` holds the episode's
+    ``terrain`` (``terrain.Terrain``), ``plant`` (``plant.Plant``) and the carried
+    quantities (torque buffer, previous action, goal checks, noise key).
+    """
+
+    def __init__(self, config: EnvConfig = EnvConfig(), robot: Robot | None = None):
+        self.config = check(config)
+        self.terrain_config = terrain_config(config)
+        self.robot = robot or robot_lib.load(num_stones=self.terrain_config.num_stones)
+        if len(self.robot.ids.stone_geoms) != self.terrain_config.num_stones:
+            raise EnvError(f"the robot's scene has {len(self.robot.ids.stone_geoms)} stones, "
+                           f"the terrains {self.terrain_config.num_stones}")
+        self.physics_dt = float(self.robot.mj_model.opt.timestep)
+        self.n_frames = int(round(config.control_dt / self.physics_dt))
+        self.check_steps = max(1, int(round(config.check_period / config.control_dt)))
+        self.verify_config = verify_lib.default_verify_config("trot")
+        self.rollout_config = self.verify_config.rollout
+        self.q_home = jnp.asarray(np.tile(robot_lib.HOME_LEG_ANGLES, (4, 1)), jnp.float32)
+        nominal = np.asarray(self.robot.nominal_feet)
+        self._stance_xy = jnp.asarray(nominal[:, :2].mean(0), jnp.float32)
+
+    # ------------------------------------------------------------------ brax's Env interface
+
+    @property
+    def observation_size(self) -> int:
+        return observation_size(self.config)
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def sample_episode(self, rng: jax.Array) -> tuple[terrain_lib.Terrain, plant_lib.Plant]:
+        """An episode's terrain (``config.ratio``, ``config.layout``) and plant
+        (``config.plant``) from ``rng``."""
+        k_terrain, k_plant = jax.random.split(rng)
+        t = terrain_lib.make(k_terrain, self.config.ratio, self.terrain_config)
+        return t, self.plant(k_plant)
+
+    def plant(self, key: jax.Array) -> plant_lib.Plant:
+        """The plant of ``config.plant`` (randomized: ``plant.sample`` of ``key``)."""
+        if self.config.plant == "randomized":
+            return plant_lib.sample(key, self.robot)
+        return (plant_lib.nominal if self.config.plant == "nominal" else plant_lib.ideal)(
+            self.robot)
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        """A new episode: its own terrain and plant from ``rng`` (a brax PRNG key [2])."""
+        k_episode, k_noise = jax.random.split(rng)
+        t, p = self.sample_episode(k_episode)
+        return self.reset_to(t, p, k_noise)
+
+    def reset_to(self, terrain: terrain_lib.Terrain, plant: plant_lib.Plant,
+                 key: jax.Array) -> brax_base.State:
+        """An episode on a given terrain and plant (evaluation), robot standing at rest on the
+        start stones (``terrain.start_qpos``); ``key``: the sensing noise's. The state's
+        ``pipeline_state`` holds positions and velocities; its kinematics come with the first
+        ``step``."""
+        qpos, q_stand = terrain_lib.start_qpos(self.robot, terrain)
+        # Positions and velocities only: the first ``mjx.step`` runs the forward pass (a
+        # forward pass here would double the compiled physics of ``step`` under
+        # ``ResampleAutoReset``); nothing reads the kinematics before it.
+        d = mjx.make_data(plant_lib.base_model(self.robot, plant))
+        d = d.replace(qpos=qpos.astype(d.qpos.dtype), qvel=jnp.zeros_like(d.qvel))
+        k_obs, key = jax.random.split(key)
+        goal_xy = self.goal_base_xy(terrain)
+        feet = terrain.centers[terrain.start]          # placeholders of the goal checks
+        info = {
+            "terrain": terrain, "plant": plant, "key": key, "q_stand": q_stand,
+            "torques": jnp.zeros((plant_lib.MAX_DELAY_STEPS + 1, 4, 3), jnp.float32),
+            "last_action": jnp.zeros(ACTION_SIZE, jnp.float32),
+            "t": jnp.zeros((), jnp.int32),
+            "distance": jnp.linalg.norm(d.qpos[:2] - goal_xy),
+            "check_feet": jnp.broadcast_to(feet, (self.verify_config.goal_checks, 4, 3)),
+            # No check has been made yet: not "ok", so the goal needs goal_checks real ones.
+            "check_ok": jnp.zeros(self.verify_config.goal_checks, bool),
+            "success": jnp.zeros((), jnp.float32),
+        }
+        obs = self.observe(d, info, k_obs)
+        zero = jnp.zeros((), jnp.float32)
+        metrics = {"success": zero, "failure": zero, "progress": zero, "on_goal": zero}
+        return brax_base.State(pipeline_state=d, obs=obs, reward=zero, done=zero,
+                               metrics=metrics, info=info)
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        """One action [12] (``n_frames`` physics steps)."""
+        cfg, robot, info = self.config, self.robot, state.info
+        terrain, plant = info["terrain"], info["plant"]
+        model = self.scene(terrain, plant)
+        action = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
+        q_ref = info["q_stand"] + cfg.action_scale * action.reshape(4, 3)
+
+        def physics(carry, _):
+            d, buffer = carry
+            q, dq = robot.joint_angles(d.qpos), robot.joint_velocities(d.qvel)
+            tau = robot_lib.joint_pd_torques(q, dq, q_ref, cfg.kp, cfg.kd, plant.torque_limit)
+            applied, buffer = plant_lib.actuate(plant, tau, dq, buffer)
+            d_next = rollout_lib.step_with_torques(robot, d, applied, model)
+            collision = rollout_lib.body_collision(robot, d_next)
+            return (d_next, buffer), (collision, jnp.sum(applied ** 2))
+
+        (d, buffer), (collision, tau2) = jax.lax.scan(
+            physics, (state.pipeline_state, info["torques"]), None, length=self.n_frames)
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, state.pipeline_state)
+        # Where the feet are, and the failure tests.
+        feet = self.contact_points(d)
+        touching = rollout_lib.geom_touching(robot, d, robot.ids.foot_geom)        # [4]
+        under = terrain_lib.stone_under(terrain, feet)                              # [4]
+        on_top = terrain_lib.on_stones(terrain, under, feet, self.verify_config.top_tolerance)
+        off_top = touching & ~on_top
+        stand_z = terrain.centers[under, 2].mean()
+        fallen = rollout_lib.is_fallen(self.rollout_config, d.qpos[:3], d.qpos[3:7], stand_z)
+        failure = jnp.any(collision) | fallen | ~finite | jnp.any(off_top)
+        # Goal checks, one check period apart: verification's goal-held test.
+        t = info["t"] + 1
+        check_now = (t % self.check_steps) == 0
+        ring_feet = jnp.where(check_now, jnp.concatenate([info["check_feet"][1:], feet[None]]),
+                              info["check_feet"])
+        ring_ok = jnp.where(check_now, jnp.concatenate([info["check_ok"][1:], ~failure[None]]),
+                            info["check_ok"])
+        held = verify_lib.goal_held(self.verify_config, terrain, ring_feet, ring_ok)
+        success = check_now & held & ~failure
+        # Rewards.
+        distance = jnp.linalg.norm(d.qpos[:2] - self.goal_base_xy(terrain))
+        progress = info["distance"] - distance
+        on_goal = terrain_lib.on_stones(terrain, terrain.goal, feet,
+                                        self.verify_config.top_tolerance) & touching
+        f = lambda b: b.astype(jnp.float32)                                         # noqa: E731
+        reward = (cfg.w_progress * progress / cfg.control_dt
+                  + cfg.w_goal * f(on_goal).mean()
+                  + cfg.w_success * f(success)
+                  - cfg.w_termination * f(failure)
+                  - cfg.w_torque * tau2.mean()
+                  - cfg.w_action_rate * jnp.sum((action - info["last_action"]) ** 2))
+        key, k_obs = jax.random.split(info["key"])
+        info = {**info, "key": key, "torques": buffer, "last_action": action, "t": t,
+                "distance": distance, "check_feet": ring_feet, "check_ok": ring_ok,
+                "success": f(success)}
+        obs = self.observe(d, info, k_obs)
+        metrics = {"success": f(success), "failure": f(failure), "progress": progress,
+                   "on_goal": f(on_goal).mean()}
+        done = f(success | failure)
+        return state.replace(pipeline_state=d, obs=obs, reward=rollout_lib.sanitize(reward),
+                             done=done, metrics=metrics, info=info)
+
+    def batched_step(self):
+        """``jax.jit(jax.vmap(self.step))``, shared by every environment whose step is the
+        same (settings other than ``ratio``, ``layout`` and ``plant``, which only ``reset``
+        reads): compiled once per process for training-time tests and evaluation alike."""
+        if self.robot is not robot_lib.load(num_stones=self.terrain_config.num_stones):
+            if not hasattr(self, "_own_step"):           # a robot of the caller's: its own
+                self._own_step = jax.jit(jax.vmap(self.step))
+            return self._own_step
+        return _batched_step(dataclasses.replace(self.config, **_RESET_ONLY))
+
+    # ------------------------------------------------------------------ pieces
+
+    def scene(self, terrain: terrain_lib.Terrain, plant: plant_lib.Plant) -> mjx.Model:
+        """The MJX model of one episode: ``terrain`` written into the plant's base model, and
+        the plant's fields (a non-exact plant) on top, as ``verify`` builds it."""
+        m = terrain_lib.world_model(self.robot, terrain, plant_lib.base_model(self.robot, plant))
+        return m if plant.exact else plant_lib.scene_model(self.robot, plant, m)
+
+    def goal_base_xy(self, terrain: terrain_lib.Terrain) -> jax.Array:
+        """[2] the base position over the goal stones (``terrain.start_qpos``'s placement)."""
+        return terrain.centers[terrain.goal, :2].mean(0) - self._stance_xy
+
+    def contact_points(self, d: mjx.Data) -> jax.Array:
+        """[4, 3] the feet's true contact points (sphere centres less the radius in z)."""
+        pts = d.geom_xpos[self.robot.ids.foot_geom]
+        return pts - jnp.asarray([0.0, 0.0, self.robot.foot_radius])
+
+    def observe(self, d: mjx.Data, info: dict[str, Any], key: jax.Array) -> jax.Array:
+        """[O] the observation (module docstring) from ``plant.sense``'s measurement."""
+        robot, terrain = self.robot, info["terrain"]
+        qpos, qvel = plant_lib.sense(info["plant"], key, d.qpos, d.qvel, robot)
+        b, v = robot.ids.qpos_base, robot.ids.qvel_base
+        pos, rot = qpos[b:b + 3], geometry.quat_to_mat(qpos[b + 3:b + 7])
+        to_base = lambda p: (p - pos) @ rot                                         # noqa: E731
+        q = robot.joint_angles(qpos) - self.q_home
+        dq = robot.joint_velocities(qvel)
+        gravity = rot.T @ jnp.asarray([0.0, 0.0, -1.0])
+        angvel = qvel[v + 3:v + 6]                                    # free joint: body axes
+        linvel = rot.T @ qvel[v:v + 3]                                # free joint: world axes
+        dist = jnp.linalg.norm(terrain.centers[:, :2] - pos[:2], axis=-1)
+        dist = jnp.where(terrain.present, dist, jnp.inf)
+        _, near = jax.lax.top_k(-dist, self.config.num_stones_obs)                  # [K]
+        stones = jnp.concatenate([to_base(terrain.centers[near]),
+                                  terrain.sides[near][:, None]], -1)                # [K, 4]
+        goal = to_base(terrain.centers[terrain.goal])                               # [4, 3]
+        obs = jnp.concatenate([q.ravel(), (info["q_stand"] - self.q_home).ravel(),
+                               0.1 * dq.ravel(), gravity, 0.25 * angvel, linvel,
+                               info["last_action"], stones.ravel(), goal.ravel()])
+        return rollout_lib.sanitize(obs).astype(jnp.float32)
+
+
+#: The settings only ``reset`` reads, normalised away in ``batched_step``'s cache key.
+_RESET_ONLY = {"ratio": 1.0, "layout": "everywhere", "plant": "randomized"}
+
+
+@functools.lru_cache(maxsize=8)
+def _batched_step(config: EnvConfig):
+    return jax.jit(jax.vmap(SteppingStones(config).step))
+
+
+class ResampleAutoReset(brax_training.Wrapper):
+    """Resets a batch's finished episodes with a fresh terrain and plant (brax's
+    ``AutoResetWrapper`` returns them to their first state instead). Wraps
+    ``EpisodeWrapper(VmapWrapper(env))``; its ``reset`` keys [B, 2]."""
+
+    def __init__(self, env: brax_training.Wrapper, base: SteppingStones):
+        super().__init__(env)
+        self.base = base
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        state = self.env.reset(rng)
+        state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 1))(rng)
+        return state
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        steps = jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"])
+        state.info.update(steps=steps)
+        state = state.replace(done=jnp.zeros_like(state.done))
+        state = self.env.step(state, action)
+        keys = jax.vmap(jax.random.split)(state.info["reset_key"])                # [B, 2, 2]
+        fresh = jax.vmap(self.base.reset)(keys[:, 1])
+        done = state.done > 0
+
+        def pick(new, old):
+            return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
+
+        info = dict(state.info)
+        for k in fresh.info:
+            info[k] = jax.tree.map(pick, fresh.info[k], state.info[k])
+        info["reset_key"] = keys[:, 0]
+        return state.replace(pipeline_state=jax.tree.map(pick, fresh.pipeline_state,
+                                                         state.pipeline_state),
+                             obs=pick(fresh.obs, state.obs), info=info)
+
+
+def wrap_for_training(env: SteppingStones, episode_length: int = 500, action_repeat: int = 1,
+                      randomization_fn=None) -> brax_training.Wrapper:
+    """brax's training wrappers with fresh episodes on reset (``wrap_env_fn`` of brax's
+    ``ppo.train``): ``ResampleAutoReset(EpisodeWrapper(VmapWrapper(env)))``. The plant and
+    terrain are randomized by the env itself; ``randomization_fn`` must be None."""
+    if randomization_fn is not None:
+        raise EnvError("SteppingStones randomizes its own plants and terrains; "
+                       "randomization_fn must be None")
+    inner = brax_training.EpisodeWrapper(brax_training.VmapWrapper(env), episode_length,
+                                         action_repeat)
+    return ResampleAutoReset(inner, env)

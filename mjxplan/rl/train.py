@@ -1,0 +1,600 @@
+"""PPO training of the stepping-stone policy, resumable across runs (issue 24).
+
+    python -m mjxplan.rl.train --out runs/ppo --steps 20000000 --ratio 0.9 --layout everywhere
+    python -m mjxplan.rl.train --out runs/ppo --steps 40000000 --ratio 0.7 --layout experiments
+
+Why not brax's ``ppo.train``: in brax 0.14.2 (the newest release) it saves parameters but not
+the optimizer state, restarts its step count and compilation on every call, and calls
+``jax.device_put_replicated``, which jax 0.10 (our floor) removed: it stops with an
+AttributeError before its first step (with that function put back it runs our environment:
+``tests/test_rl.py``, slow). So this module runs brax's PPO pieces, which work with jax 0.10:
+its networks (``ppo.networks``), loss (``ppo.losses.compute_ppo_loss``), rollouts
+(``acting.generate_unroll``), normaliser (``acme.running_statistics``) and ``ppo.train``'s
+update rule (Adam, gradient clipping, minibatch epochs), without ``pmap`` (one device),
+compiled once per setting, in **chunks** of ``PPOConfig.steps_per_chunk`` training steps.
+After every chunk it writes an Orbax checkpoint (``DIR/checkpoints/STEP``, the newest two
+kept) of the parameters, optimizer state, normaliser and training PRNG key with its metadata;
+a rerun of the same ``--out`` resumes from the newest, so an interrupted run (a GPU lent for
+ten minutes) loses at most its last chunk. The environments' states are not saved: a resumed
+run starts fresh episodes.
+
+``--steps`` is the run directory's total budget of environment steps, all stages together: a
+rerun continues up to it and stops at the first chunk boundary at or past it (nothing to do if
+the newest checkpoint is there already). A **curriculum stage** is a rerun with a larger
+``--steps`` and other environment settings (``--ratio``, ``--layout``, ``--plant``...): the
+policy, optimizer and normaliser carry over (the observation size and network sizes must
+match); ``metrics.json`` lists the stages.
+
+Outputs in ``DIR``: ``checkpoints/`` (Orbax), ``metrics.json`` (environment steps, training
+wall time with compilation apart, machine, the learning curve per chunk: mean episode return,
+success rate, episodes ended, losses; the stages), ``learning_curve.png`` (matplotlib,
+optional). Progress: one line per chunk.
+
+Shape legend: ``B`` environments (``num_envs``), ``U`` unroll length, ``O`` observation size.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import io
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from mjxplan import cli
+from mjxplan import records
+from mjxplan.rl import env as env_lib
+
+with contextlib.redirect_stdout(io.StringIO()):
+    from brax.training import acting
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import losses as ppo_losses
+    from brax.training.agents.ppo import networks as ppo_networks
+
+#: The checkpoint metadata's format tag.
+FORMAT = "mjxplan.rl.ppo/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint directory that cannot be used (one-line message)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO settings (brax's ``ppo.train`` arguments of the same names; defaults for a GPU).
+
+    Attributes:
+      num_envs: environments stepped in parallel.
+      episode_length: actions per episode before a time-out.
+      unroll_length: actions per rollout segment.
+      batch_size: segments per minibatch.
+      num_minibatches: minibatches per training step (batch_size * num_minibatches segments
+        per step, a multiple of num_envs).
+      num_updates_per_batch: passes over a training step's data.
+      learning_rate: Adam's step size.
+      entropy_cost: weight of the policy entropy bonus.
+      discounting: reward discount per action.
+      gae_lambda: GAE's lambda.
+      clipping_epsilon: PPO's ratio clip.
+      reward_scaling: factor on rewards in the loss.
+      max_grad_norm: gradient clipping by global norm (0: none).
+      normalize_observations: running mean / std normalisation of observations.
+      policy_hidden: policy MLP layer sizes, comma-separated.
+      value_hidden: value MLP layer sizes, comma-separated.
+      steps_per_chunk: training steps between checkpoints (one compiled call).
+      seed: PRNG seed of networks, rollouts and episodes.
+    """
+
+    num_envs: int = 2048
+    episode_length: int = 500
+    unroll_length: int = 20
+    batch_size: int = 256
+    num_minibatches: int = 32
+    num_updates_per_batch: int = 4
+    learning_rate: float = 3e-4
+    entropy_cost: float = 1e-2
+    discounting: float = 0.97
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    reward_scaling: float = 1.0
+    max_grad_norm: float = 1.0
+    normalize_observations: bool = True
+    policy_hidden: str = "512,256,128"
+    value_hidden: str = "512,256,128"
+    steps_per_chunk: int = 5
+    seed: int = 0
+
+    def __post_init__(self):
+        check_ppo(self)
+
+    @property
+    def env_steps_per_chunk(self) -> int:
+        """Environment steps per chunk: segments of every training step, all chunk's steps."""
+        return self.batch_size * self.num_minibatches * self.unroll_length * self.steps_per_chunk
+
+
+def layer_sizes(text: str, name: str) -> tuple[int, ...]:
+    """"512,256" -> (512, 256); a one-line ValueError otherwise."""
+    try:
+        sizes = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        sizes = ()
+    if not sizes or any(s <= 0 for s in sizes):
+        raise ValueError(f"{name} must be positive layer sizes like 256,128; got {text!r}")
+    return sizes
+
+
+def check_ppo(c: PPOConfig) -> PPOConfig:
+    """``c`` if usable; else a one-line ValueError."""
+    for f in ("num_envs", "episode_length", "unroll_length", "batch_size", "num_minibatches",
+              "num_updates_per_batch", "steps_per_chunk", "seed"):
+        if getattr(c, f) < (0 if f == "seed" else 1):
+            raise ValueError(f"{f} must be {'>= 0' if f == 'seed' else 'positive'}, got "
+                             f"{getattr(c, f)}")
+    if (c.batch_size * c.num_minibatches) % c.num_envs:
+        raise ValueError(f"batch_size * num_minibatches ({c.batch_size * c.num_minibatches}) "
+                         f"must be a multiple of num_envs ({c.num_envs})")
+    for f in ("learning_rate", "entropy_cost", "discounting", "gae_lambda", "clipping_epsilon",
+              "reward_scaling", "max_grad_norm"):
+        v = getattr(c, f)
+        if not math.isfinite(v) or v < 0:
+            raise ValueError(f"{f} must be a finite number >= 0, got {v}")
+    layer_sizes(c.policy_hidden, "policy_hidden")
+    layer_sizes(c.value_hidden, "value_hidden")
+    return c
+
+
+@struct.dataclass
+class TrainingState:
+    """What a checkpoint holds (a pytree).
+
+    Attributes:
+      params: policy and value parameters (``ppo.losses.PPONetworkParams``).
+      optimizer_state: Adam's moments and count (optax).
+      normalizer_params: the observation normaliser (``running_statistics``).
+      key: [2] uint32 the training PRNG key.
+    """
+
+    params: Any
+    optimizer_state: Any
+    normalizer_params: Any
+    key: jax.Array
+
+
+def make_networks(observation_size: int, ppo: PPOConfig) -> ppo_networks.PPONetworks:
+    """brax's PPO networks for ``ppo``'s layer sizes (tanh-normal policy)."""
+    normalize = running_statistics.normalize if ppo.normalize_observations else lambda x, y: x
+    return ppo_networks.make_ppo_networks(
+        observation_size, env_lib.ACTION_SIZE, preprocess_observations_fn=normalize,
+        policy_hidden_layer_sizes=layer_sizes(ppo.policy_hidden, "policy_hidden"),
+        value_hidden_layer_sizes=layer_sizes(ppo.value_hidden, "value_hidden"))
+
+
+def make_optimizer(ppo: PPOConfig) -> optax.GradientTransformation:
+    """Adam, after gradient clipping when ``max_grad_norm`` > 0 (as ``ppo.train``)."""
+    adam = optax.adam(ppo.learning_rate)
+    clip = optax.clip_by_global_norm(ppo.max_grad_norm)
+    return optax.chain(clip, adam) if ppo.max_grad_norm > 0 else adam
+
+
+def init_state(net: ppo_networks.PPONetworks, ppo: PPOConfig, observation_size: int,
+               key: jax.Array) -> TrainingState:
+    """Fresh parameters, optimizer state and normaliser (brax's initialisation)."""
+    k_policy, k_value, k_train = jax.random.split(key, 3)
+    params = ppo_losses.PPONetworkParams(policy=net.policy_network.init(k_policy),
+                                         value=net.value_network.init(k_value))
+    norm = running_statistics.init_state(
+        specs.Array((observation_size,), jnp.dtype("float32")))
+    return TrainingState(params=params, optimizer_state=make_optimizer(ppo).init(params),
+                         normalizer_params=norm, key=k_train)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The compiled pieces of one setting (``trainer``).
+
+    Attributes:
+      env: the environment.
+      training_env: it wrapped for training (``env.wrap_for_training``).
+      networks: brax's PPO networks.
+      init: ``init(key [2]) -> TrainingState``.
+      reset: ``reset(keys [B, 2]) -> env State [B]`` (jitted).
+      chunk: ``chunk(TrainingState, env State [B]) -> (TrainingState, env State, stats)``
+        (jitted): ``steps_per_chunk`` training steps; ``stats``: losses (means) and episode
+        counts (ended, successes, failures, summed returns and lengths of the episodes that
+        ended).
+      compiled: the chunk compiled ahead of time, once per process (``train``).
+    """
+
+    env: env_lib.SteppingStones
+    training_env: Any
+    networks: ppo_networks.PPONetworks
+    init: Callable
+    reset: Callable
+    chunk: Callable
+    compiled: dict = dataclasses.field(default_factory=dict)
+
+
+@functools.lru_cache(maxsize=4)
+def trainer(env_config: env_lib.EnvConfig, ppo: PPOConfig) -> Trainer:
+    """The training functions of a setting, built and jitted once per process (cached, so a
+    resumed call in the same process reuses the compilation)."""
+    env = env_lib.SteppingStones(env_config)
+    train_env = env_lib.wrap_for_training(env, ppo.episode_length)
+    net = make_networks(env.observation_size, ppo)
+    make_policy = ppo_networks.make_inference_fn(net)
+    optimizer = make_optimizer(ppo)
+    loss_fn = functools.partial(
+        ppo_losses.compute_ppo_loss, ppo_network=net, entropy_cost=ppo.entropy_cost,
+        discounting=ppo.discounting, reward_scaling=ppo.reward_scaling,
+        gae_lambda=ppo.gae_lambda, clipping_epsilon=ppo.clipping_epsilon,
+        normalize_advantage=True)
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+    unrolls = ppo.batch_size * ppo.num_minibatches // ppo.num_envs
+
+    def init(key):
+        return init_state(net, ppo, env.observation_size, key)
+
+    def minibatch(carry, data, normalizer):
+        opt_state, params, key = carry
+        key, k_loss = jax.random.split(key)
+        (_, metrics), grads = grad_fn(params, normalizer, data, k_loss)
+        updates, opt_state = optimizer.update(grads, opt_state)
+        return (opt_state, optax.apply_updates(params, updates), key), metrics
+
+    def sgd(carry, _, data, normalizer):
+        opt_state, params, key = carry
+        key, k_perm, k_grad = jax.random.split(key, 3)
+        shuffled = jax.tree.map(lambda x: jax.random.permutation(k_perm, x).reshape(
+            (ppo.num_minibatches, -1) + x.shape[1:]), data)
+        (opt_state, params, _), metrics = jax.lax.scan(
+            functools.partial(minibatch, normalizer=normalizer), (opt_state, params, k_grad),
+            shuffled)
+        return (opt_state, params, key), metrics
+
+    def training_step(carry, _):
+        ts, state = carry
+        k_sgd, k_unroll, k_next = jax.random.split(ts.key, 3)
+        policy = make_policy((ts.normalizer_params, ts.params.policy, ts.params.value))
+
+        def unroll(c, _):
+            s, k = c
+            k, k_next_unroll = jax.random.split(k)
+            s, data = acting.generate_unroll(
+                train_env, s, policy, k, ppo.unroll_length,
+                extra_fields=("truncation", "episode_done", "episode_metrics"))
+            return (s, k_next_unroll), data
+
+        (state, _), data = jax.lax.scan(unroll, (state, k_unroll), None, length=unrolls)
+        # [unrolls, U, B, ...] -> [unrolls * B, U, ...], as ppo.train.
+        data = jax.tree.map(lambda x: jnp.swapaxes(x, 1, 2), data)
+        data = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), data)
+        normalizer = running_statistics.update(ts.normalizer_params, data.observation) \
+            if ppo.normalize_observations else ts.normalizer_params
+        (opt_state, params, _), metrics = jax.lax.scan(
+            functools.partial(sgd, data=data, normalizer=normalizer),
+            (ts.optimizer_state, ts.params, k_sgd), None, length=ppo.num_updates_per_batch)
+        extras = data.extras["state_extras"]
+        ended = extras["episode_done"] > 0
+        em = extras["episode_metrics"]
+        w = ended.astype(jnp.float32)
+        stats = {"episodes": w.sum(), "successes": (w * em["success"]).sum(),
+                 "failures": (w * em["failure"]).sum(),
+                 "return_sum": (w * em["sum_reward"]).sum(),
+                 "length_sum": (w * em["length"]).sum(),
+                 "reward_mean": data.reward.mean(),
+                 **{k: v.mean() for k, v in metrics.items()}}
+        ts = ts.replace(params=params, optimizer_state=opt_state, normalizer_params=normalizer,
+                        key=k_next)
+        return (ts, state), stats
+
+    def chunk(ts, state):
+        (ts, state), stats = jax.lax.scan(training_step, (ts, state), None,
+                                          length=ppo.steps_per_chunk)
+        summed = ("episodes", "successes", "failures", "return_sum", "length_sum")
+        return ts, state, {k: v.sum() if k in summed else v.mean() for k, v in stats.items()}
+
+    return Trainer(env=env, training_env=train_env, networks=net, init=jax.jit(init),
+                   reset=jax.jit(train_env.reset), chunk=jax.jit(chunk, donate_argnums=(0, 1)))
+
+
+def strip_weak_type(tree):
+    """Every leaf a strongly typed array (a restored and a fresh state then have the same
+    types, so one compiled chunk serves both; brax's ``ppo.train`` does the same)."""
+    return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints.
+
+
+def checkpoint_dir(out: str | Path) -> Path:
+    return Path(out).resolve() / "checkpoints"
+
+
+def _manager(out: str | Path, create: bool):
+    import orbax.checkpoint as ocp
+    options = ocp.CheckpointManagerOptions(max_to_keep=2, create=create)
+    return ocp.CheckpointManager(checkpoint_dir(out), options=options,
+                                 item_names=("state", "meta"))
+
+
+def latest_meta(out: str | Path) -> dict | None:
+    """The newest checkpoint's metadata in ``out`` (None when there is none).
+
+    Raises:
+      CheckpointError: a checkpoint directory that cannot be read.
+    """
+    import orbax.checkpoint as ocp
+    if not checkpoint_dir(out).is_dir():
+        return None
+    try:
+        with _manager(out, create=False) as mgr:
+            step = mgr.latest_step()
+            if step is None:
+                return None
+            meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+    except Exception as e:                                   # noqa: BLE001 (Orbax's many kinds)
+        raise CheckpointError(f"checkpoint in {out} cannot be read: "
+                              f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                              ) from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint in {out} is not a {FORMAT} checkpoint")
+    return meta
+
+
+def restore(out: str | Path, template: TrainingState) -> tuple[TrainingState, dict] | None:
+    """The newest checkpoint in ``out`` restored into ``template``'s structure, and its
+    metadata; None when there is none. ``CheckpointError`` (one line) when it cannot be read
+    or does not match (another observation size or network)."""
+    import orbax.checkpoint as ocp
+    meta = latest_meta(out)
+    if meta is None:
+        return None
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+    try:
+        with _manager(out, create=False) as mgr:
+            got = mgr.restore(meta["env_steps"], args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract)))["state"]
+    except Exception as e:                                   # noqa: BLE001
+        raise CheckpointError(f"checkpoint in {out} does not match this setting (observation "
+                              f"size, network sizes): {type(e).__name__}") from None
+    return got, meta
+
+
+def checkpoint_meta(env_steps: int, train_seconds: float, env_config: env_lib.EnvConfig,
+                    ppo: PPOConfig, curve: list | None = None,
+                    stages: list | None = None) -> dict:
+    """A checkpoint's metadata (JSON): what ``load_policy`` and a resumed ``train`` need."""
+    return {"format": FORMAT, "env_steps": int(env_steps), "train_seconds": train_seconds,
+            "observation_size": env_lib.observation_size(env_config),
+            "env": dataclasses.asdict(env_config), "ppo": dataclasses.asdict(ppo),
+            "curve": curve or [], "stages": stages or [], "machine": records.machine(),
+            "commit": records.commit()}
+
+
+def save(out: str | Path, ts: TrainingState, meta: dict) -> None:
+    """Writes checkpoint ``meta["env_steps"]`` (Orbax: written to a temporary directory and
+    renamed, so a cut-off write leaves the previous checkpoint the newest)."""
+    import orbax.checkpoint as ocp
+    with _manager(out, create=True) as mgr:
+        mgr.save(meta["env_steps"], args=ocp.args.Composite(
+            state=ocp.args.StandardSave(ts), meta=ocp.args.JsonSave(meta)))
+        mgr.wait_until_finished()
+
+
+def load_policy(out: str | Path, deterministic: bool = True):
+    """The newest checkpoint's policy: ``(policy(obs [B, O], key) -> (actions [B, 12], extras),
+    metadata)``. ``CheckpointError`` when ``out`` holds none or it cannot be read."""
+    meta = latest_meta(out)
+    if meta is None:
+        raise CheckpointError(f"no policy checkpoint in {out} (expected {checkpoint_dir(out)})")
+    ppo = PPOConfig(**meta["ppo"])
+    env_config = env_lib.EnvConfig(**meta["env"])
+    net = make_networks(env_lib.observation_size(env_config), ppo)
+    template = jax.eval_shape(lambda k: init_state(net, ppo, meta["observation_size"], k),
+                              jax.random.PRNGKey(0))
+    got = restore(out, template)
+    assert got is not None
+    ts, _ = got
+    policy = ppo_networks.make_inference_fn(net)(
+        (ts.normalizer_params, ts.params.policy, ts.params.value), deterministic=deterministic)
+    return policy, meta
+
+
+# --------------------------------------------------------------------------------------------
+# The training run.
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What ``train`` did.
+
+    Attributes:
+      env_steps: the run directory's environment steps after this call.
+      chunks: chunks trained by this call.
+      resumed_from: the environment steps it resumed from (None: a fresh run).
+      compile_seconds, train_seconds: this call's compilation and training time.
+      metrics: the ``metrics.json`` document.
+    """
+
+    env_steps: int
+    chunks: int
+    resumed_from: int | None
+    compile_seconds: float
+    train_seconds: float
+    metrics: dict
+
+
+def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+          ppo: PPOConfig = PPOConfig(), progress: Callable[[str], None] = print,
+          plot: bool = True) -> RunResult:
+    """Trains in ``out`` up to ``steps`` environment steps, resuming from its newest
+    checkpoint (see the module docstring)."""
+    out = Path(out)
+    t_compile = time.perf_counter()
+    tr = trainer(env_config, ppo)
+    template = tr.init(jax.random.PRNGKey(ppo.seed))
+    got = restore(out, template)
+    history: list[dict] = []
+    stages: list[dict] = []
+    wall = 0.0
+    if got is None:
+        ts, env_steps, resumed = template, 0, None
+    else:
+        ts, meta = got
+        env_steps, resumed = int(meta["env_steps"]), int(meta["env_steps"])
+        history, stages, wall = meta["curve"], meta["stages"], float(meta["train_seconds"])
+        if (meta["observation_size"], meta["ppo"]["policy_hidden"], meta["ppo"]["value_hidden"]
+                ) != (tr.env.observation_size, ppo.policy_hidden, ppo.value_hidden):
+            raise CheckpointError(f"checkpoint in {out} has other networks or observations")
+    setting = {"env": dataclasses.asdict(env_config), "ppo": dataclasses.asdict(ppo)}
+    if not stages or {k: stages[-1][k] for k in ("env", "ppo")} != setting:
+        stages.append({"from_env_steps": env_steps, **setting})
+    if env_steps >= steps:
+        progress(f"{out}: {env_steps:,} environment steps already (--steps {steps:,}); "
+                 f"nothing to do")
+        doc = _metrics_doc(out, env_steps, wall, history, stages, env_config, ppo, tr)
+        return RunResult(env_steps, 0, resumed, 0.0, 0.0, doc)
+    # Fresh episodes, keyed by where the run is (a resumed run does not repeat its episodes).
+    reset_keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(ppo.seed + 1),
+                                                     env_steps // ppo.env_steps_per_chunk),
+                                  ppo.num_envs)
+    state = tr.reset(reset_keys)
+    ts = strip_weak_type(ts)
+    if "chunk" not in tr.compiled:                  # once per process and setting
+        tr.compiled["chunk"] = tr.chunk.lower(ts, state).compile()
+    compiled = tr.compiled["chunk"]
+    compile_s = time.perf_counter() - t_compile
+    how = f"resuming at {env_steps:,}" if resumed else "starting"
+    progress(f"compiled in {compile_s:.0f} s; {how} ({ppo.num_envs} environments, "
+             f"{ppo.env_steps_per_chunk:,} environment steps per chunk, ratio "
+             f"{env_config.ratio:g}, {env_config.layout}, {env_config.plant} plant)")
+    chunks, this_wall = 0, 0.0
+    while env_steps < steps:
+        t0 = time.perf_counter()
+        ts, state, stats = compiled(ts, state)
+        stats = {k: float(v) for k, v in jax.device_get(stats).items()}
+        dt = time.perf_counter() - t0
+        this_wall += dt
+        env_steps += ppo.env_steps_per_chunk
+        chunks += 1
+        n = stats["episodes"]
+        per = {k: stats[s] / n if n else None for k, s in (
+            ("success_rate", "successes"), ("failure_rate", "failures"),
+            ("mean_return", "return_sum"), ("mean_length", "length_sum"))}
+        row = {"env_steps": env_steps, "train_seconds": wall + this_wall, "episodes": n, **per,
+               **{k: stats[k] for k in ("reward_mean", "total_loss", "policy_loss", "v_loss",
+                                        "entropy_loss") if k in stats}}
+        history.append(row)
+        save(out, ts, checkpoint_meta(env_steps, wall + this_wall, env_config, ppo, history,
+                                      stages))
+        ret = "-" if row["mean_return"] is None else f"{row['mean_return']:.2f}"
+        succ = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f} %"
+        progress(f"env steps {env_steps:,}/{steps:,} | {ppo.env_steps_per_chunk / dt:,.0f} "
+                 f"steps/s | episodes {int(n)} | return {ret} | success {succ} | "
+                 f"reward/step {row['reward_mean']:.3f} | checkpoint saved")
+    doc = _metrics_doc(out, env_steps, wall + this_wall, history, stages, env_config, ppo, tr)
+    if plot:
+        note = plot_curve(out, doc)
+        if note:
+            progress(note)
+    return RunResult(env_steps, chunks, resumed, compile_s, this_wall, doc)
+
+
+def _metrics_doc(out: Path, env_steps: int, wall: float, history: list, stages: list,
+                 env_config, ppo, tr: Trainer) -> dict:
+    last = next((r for r in reversed(history) if r["episodes"]), None)
+    final = {k: (last or {"episodes": 0}).get(k) for k in ("success_rate", "mean_return",
+                                                           "episodes")}
+    doc = {"env_steps": env_steps, "train_seconds": wall, "machine": records.machine(),
+           "device": records.device_kind(), "commit": records.commit(),
+           "observation_size": tr.env.observation_size, "final": final, "stages": stages,
+           "curve": history}
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / "metrics.json.tmp"
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(out / "metrics.json")
+    return doc
+
+
+def plot_curve(out: str | Path, doc: dict) -> str | None:
+    """Draws ``learning_curve.png`` (mean episode return and success rate against environment
+    steps); returns a one-line note instead when matplotlib is missing."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return "matplotlib is not installed: no learning_curve.png (pip install -e '.[viz]')"
+    rows = [r for r in doc["curve"] if r["episodes"]]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.2))
+    x = [r["env_steps"] for r in rows]
+    for ax, key, scale, label in ((a, "mean_return", 1, "mean episode return"),
+                                  (b, "success_rate", 100, "success rate (%)")):
+        ax.plot(x, [scale * r[key] for r in rows], marker=".")
+        ax.set(xlabel="environment steps", ylabel=label)
+        for s in doc["stages"][1:]:                              # curriculum stages
+            ax.axvline(s["from_env_steps"], color="0.6", lw=0.8, ls="--")
+    fig.suptitle(f"PPO stepping stones ({doc['machine']})", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(Path(out) / "learning_curve.png", dpi=120)
+    plt.close(fig)
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# Command line.
+
+
+def parser() -> cli.Parser:
+    p = cli.Parser(prog="python -m mjxplan.rl.train", description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="run directory: checkpoints, metrics.json, learning_curve.png; a "
+                        "rerun resumes from its newest checkpoint")
+    p.add_argument("--steps", type=cli.integer("--steps", positive=True), required=True,
+                   metavar="S", help="the run directory's total environment steps (all "
+                                     "stages); a rerun continues up to it")
+    p.add_argument("--no-plot", action="store_true", help="skip learning_curve.png")
+    cli.add_config_arguments(p.add_argument_group("environment (mjxplan.rl.env.EnvConfig)"),
+                             env_lib.EnvConfig)
+    cli.add_config_arguments(p.add_argument_group("PPO"), PPOConfig)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser()
+    args = p.parse_args(argv)
+    try:
+        env_config = cli.config_from_args(env_lib.EnvConfig, args)
+        ppo = cli.config_from_args(PPOConfig, args)
+    except ValueError as e:
+        p.error(str(e))
+    cli.enable_compilation_cache()
+    try:
+        latest_meta(args.out)                       # an unreadable checkpoint: one line, now
+        r = train(args.out, args.steps, env_config, ppo, plot=not args.no_plot)
+    except (CheckpointError, env_lib.EnvError) as e:
+        p.error(str(e))
+    except OSError as e:
+        p.error(f"{args.out}: {e.strerror or e}")
+    f = r.metrics["final"]
+    sr = "-" if f["success_rate"] is None else f"{100 * f['success_rate']:.1f} %"
+    print(f"done: {r.env_steps:,} environment steps in {r.metrics['train_seconds']:.0f} s of "
+          f"training ({r.compile_seconds:.0f} s compilation apart) on {r.metrics['machine']}; "
+          f"last chunk: success {sr} of {int(f['episodes'])} episodes; {args.out}/metrics.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

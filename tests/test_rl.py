@@ -1,0 +1,298 @@
+"""The PPO stepping-stone baseline (mjxplan.rl): environment, resumable training, evaluation
+rows, CLI errors. Skipped where the ``rl`` extra (brax) is not installed.
+
+Compilation dominates on a CPU (the robot's MJX step: about 40 s per compiled function), so the
+compiled functions are module-scoped fixtures shared by the tests.
+"""
+
+import contextlib
+import io
+import json
+import math
+
+import pytest
+
+pytest.importorskip("brax")
+
+import jax                                   # noqa: E402
+import jax.numpy as jnp                      # noqa: E402
+import numpy as np                           # noqa: E402
+
+from mjxplan import geometry, records        # noqa: E402
+from mjxplan import terrain as terrain_lib   # noqa: E402
+from mjxplan.rl import env as env_lib        # noqa: E402
+from mjxplan.rl import evaluate as eval_lib  # noqa: E402
+from mjxplan.rl import train as train_lib    # noqa: E402
+
+B = 2
+#: The tiny CPU configuration: 4 environments, 40 environment steps per training step.
+TINY = ["--num-envs", "4", "--episode-length", "20", "--unroll-length", "5", "--batch-size",
+        "4", "--num-minibatches", "2", "--num-updates-per-batch", "1", "--policy-hidden",
+        "32,32", "--value-hidden", "32,32", "--steps-per-chunk", "1", "--ratio", "0.9",
+        "--layout", "everywhere"]
+
+
+@pytest.fixture(scope="module")
+def env():
+    return env_lib.SteppingStones(env_lib.EnvConfig(ratio=0.9, layout="everywhere"))
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+    """The batched reset and the shared compiled step (the evaluation's too)."""
+    return jax.jit(jax.vmap(env.reset)), env.batched_step()
+
+
+@pytest.fixture(scope="module")
+def untrained(tmp_path_factory):
+    """A policy checkpoint of freshly initialised networks (the evaluation's input, written
+    without training: training compiles for over 90 s on the 2-core CPU)."""
+    out = tmp_path_factory.mktemp("untrained")
+    cfg = env_lib.EnvConfig(ratio=0.9, layout="everywhere")
+    ppo = train_lib.PPOConfig(num_envs=4, batch_size=4, num_minibatches=2,
+                              policy_hidden="32,32", value_hidden="32,32", episode_length=20)
+    tr = train_lib.trainer(cfg, ppo)
+    train_lib.save(out, tr.init(jax.random.PRNGKey(0)), train_lib.checkpoint_meta(0, 0.0, cfg, ppo))
+    return out
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A tiny run trained by the CLI in two calls: 40 environment steps, then resumed to 80."""
+    out = tmp_path_factory.mktemp("ppo")
+    logs = []
+    for steps in (40, 80):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert train_lib.main(["--out", str(out), "--steps", str(steps), *TINY]) == 0
+        logs.append(buf.getvalue())
+    return out, logs
+
+
+def test_reset_step_jit_vmap(env, fns):
+    reset, step = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(0), B))
+    o = env.observation_size
+    assert s.obs.shape == (B, o) and o == env_lib.observation_size(env.config)
+    # Each episode its own terrain and plant.
+    t, p = s.info["terrain"], s.info["plant"]
+    assert not np.allclose(t.centers[0], t.centers[1])
+    assert not np.allclose(p.damping[0], p.damping[1])
+    assert bool(jnp.all(t.present))                        # "stones everywhere"
+    np.testing.assert_allclose(t.sides, 0.9 * 0.14, rtol=1e-6)
+    # The zero action stands still on the start stones: no failure, base up, finite.
+    for _ in range(10):
+        s = step(s, jnp.zeros((B, env_lib.ACTION_SIZE)))
+        assert s.obs.shape == (B, o) and s.reward.shape == (B,)
+        assert not bool(jnp.any(s.done)), s.metrics
+    assert bool(jnp.all(jnp.isfinite(s.obs))) and bool(jnp.all(jnp.isfinite(s.reward)))
+    assert bool(jnp.all(s.pipeline_state.qpos[:, 2] > 0.2))
+    assert int(s.info["t"][0]) == 10
+
+
+def test_fall_ends_the_episode_as_a_failure(env, fns):
+    reset, step = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(1), B))
+    tilt = jax.vmap(geometry.quat_mul)(s.pipeline_state.qpos[:, 3:7], jnp.broadcast_to(
+        geometry.rotvec_to_quat(jnp.asarray([0.6, 0.0, 0.0])), (B, 4)))
+    s = s.replace(pipeline_state=s.pipeline_state.replace(
+        qpos=s.pipeline_state.qpos.at[:, 3:7].set(tilt)))
+    s = step(s, jnp.zeros((B, env_lib.ACTION_SIZE)))
+    assert np.all(np.asarray(s.done) == 1) and np.all(np.asarray(s.metrics["failure"]) == 1)
+    assert np.all(np.asarray(s.metrics["success"]) == 0)
+    assert np.all(np.asarray(s.reward) < -env.config.w_termination / 2)
+
+
+def test_goal_held_for_three_checks_is_success(env, fns):
+    """Standing still on the goal stones (a terrain whose goal is its start) succeeds at the
+    third goal check, verification's test, and not before."""
+    reset, step = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(2), B))
+    t = s.info["terrain"]
+    s.info["terrain"] = t.replace(goal=t.start)
+    checks = env.verify_config.goal_checks
+    n = checks * env.check_steps
+    for i in range(1, n + 1):
+        s = step(s, jnp.zeros((B, env_lib.ACTION_SIZE)))
+        if i < n:
+            assert not bool(jnp.any(s.done)), i
+    assert np.all(np.asarray(s.metrics["success"]) == 1) and np.all(np.asarray(s.done) == 1)
+    assert np.all(np.asarray(s.metrics["failure"]) == 0)
+
+
+class _Draws(env_lib.brax_base.Env):
+    """A stand-in environment: each episode draws a number; it ends after 2 actions when the
+    action is 1 (the wrapper's logic, without compiling the robot)."""
+
+    observation_size, action_size, backend = 1, 1, "none"
+
+    def reset(self, rng):
+        x = jax.random.uniform(rng)
+        return env_lib.brax_base.State(None, jnp.stack([x]), jnp.zeros(()), jnp.zeros(()),
+                                       {"success": jnp.zeros(())}, {"draw": x, "t": jnp.zeros(())})
+
+    def step(self, state, action):
+        t = state.info["t"] + 1
+        done = ((t >= 2) & (action[0] > 0.5)).astype(jnp.float32)
+        return state.replace(reward=jnp.ones(()), done=done, metrics={"success": done},
+                             info={**state.info, "t": t})
+
+
+def test_training_wrapper_resamples_finished_episodes():
+    base = _Draws()
+    wrapped = env_lib.wrap_for_training(base, episode_length=5)
+    s = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(3), 3))
+    first = np.asarray(s.info["draw"])
+    step = jax.jit(wrapped.step)
+    end = jnp.asarray([[1.0], [1.0], [0.0]])                # episodes 0, 1 end at t = 2
+    s = step(step(s, end), end)
+    assert np.asarray(s.done).tolist() == [1, 1, 0]
+    draw = np.asarray(s.info["draw"])
+    assert np.all(draw[:2] != first[:2]) and draw[2] == first[2]     # fresh episodes
+    assert np.asarray(s.info["t"]).tolist() == [0, 0, 2]
+    # The ended episodes' bookkeeping survives the reset, as brax's learner reads it.
+    assert np.asarray(s.info["episode_metrics"]["length"]).tolist() == [2, 2, 2]
+    assert np.asarray(s.info["episode_metrics"]["success"]).tolist() == [1, 1, 0]
+    assert np.asarray(s.obs)[:2, 0].tolist() == draw[:2].tolist()
+    s = step(s, end)                                        # the new episodes go on
+    assert np.asarray(s.info["t"]).tolist() == [1, 1, 3] and not np.any(np.asarray(s.done))
+
+
+@pytest.mark.slow
+def test_one_ppo_iteration_checkpoints_and_resumes(run_dir):
+    """Two CLI calls (about 100 s on the 2-core CPU, the chunk's compilation most of it)."""
+    out, logs = run_dir
+    assert "starting" in logs[0] and "resuming at 40" in logs[1]
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["40", "80"]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["env_steps"] == 80 and [r["env_steps"] for r in doc["curve"]] == [40, 80]
+    assert doc["machine"] and doc["train_seconds"] > 0 and len(doc["stages"]) == 1
+    # The optimizer state resumed: Adam counted both training steps' minibatch updates
+    # (2 per step), where a fresh optimizer would count 2.
+    ppo = train_lib.PPOConfig(**doc["stages"][0]["ppo"])
+    tr = train_lib.trainer(env_lib.EnvConfig(**doc["stages"][0]["env"]), ppo)
+    ts, meta = train_lib.restore(out, tr.init(jax.random.PRNGKey(0)))
+    counts = [int(x) for x in jax.tree.leaves(ts.optimizer_state) if np.ndim(x) == 0]
+    assert counts and set(counts) == {2 * ppo.num_minibatches * ppo.num_updates_per_batch}
+    assert meta["env_steps"] == 80
+    try:
+        import matplotlib  # noqa: F401
+        assert (out / "learning_curve.png").stat().st_size > 0
+    except ImportError:
+        pass
+
+
+@pytest.mark.slow
+def test_rerun_at_the_budget_has_nothing_to_do(run_dir, capsys):
+    out, _ = run_dir
+    assert train_lib.main(["--out", str(out), "--steps", "80", *TINY]) == 0
+    assert "nothing to do" in capsys.readouterr().out
+
+
+def test_evaluation_writes_valid_records(untrained, fns, tmp_path, capsys):
+    out = untrained
+    csv = tmp_path / "ppo.csv"
+    argv = ["--policy", str(out), "--seeds", "0-1", "--ratios", "0.7", "--out", str(csv),
+            "--episode-length", "5"]
+    assert eval_lib.main(argv) == 0
+    rows = records.records(csv)                                # the records' reader
+    assert [(r.env_seed, r.size_ratio, r.method) for r in rows] == [(0, 0.7, "ppo"),
+                                                                    (1, 0.7, "ppo")]
+    for r in rows:
+        assert r.plant == "nominal" and r.gait == "trot" and r.iterations == 0
+        assert r.networks == out.name and r.kinematics == "none" and r.plan is None
+        assert math.isnan(r.contact_error_cm) and r.plant_success == float(r.success)
+        assert r.wall_seconds > 0 and r.device
+    capsys.readouterr()
+    assert eval_lib.main(argv) == 0                            # resumable: nothing new
+    assert "nothing to do" in capsys.readouterr().out
+    assert len(records.read(csv)) == 2
+
+
+def _one_line_error(main, argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err and len(err.splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--layout", "nowhere"], "layout"),
+    (["--ratio", "1.5"], "ratio"),
+    (["--seed", "x"], "--seed"),
+    (["--plant", "robot"], "plant"),
+    (["--num-envs", "3"], "num_envs"),
+])
+def test_train_bad_options(tmp_path, capsys, extra, words):
+    argv = ["--out", str(tmp_path / "r"), "--steps", "40", *TINY, *extra]
+    assert words in _one_line_error(train_lib.main, argv, capsys)
+
+
+def test_train_unreadable_checkpoint(tmp_path, capsys):
+    bad = tmp_path / "r" / "checkpoints" / "40"
+    (bad / "meta").mkdir(parents=True)
+    (bad / "meta" / "metadata").write_text("not json")
+    (bad / "_CHECKPOINT_METADATA").write_text("{}")
+    argv = ["--out", str(tmp_path / "r"), "--steps", "40", *TINY]
+    assert "checkpoint" in _one_line_error(train_lib.main, argv, capsys)
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--seeds", "a-b"], "--seeds"),
+    (["--ratios", "0.7,2"], "ratio"),
+    (["--plant", "robot"], "plant"),
+])
+def test_evaluate_bad_options(tmp_path, capsys, extra, words):
+    argv = ["--policy", str(tmp_path), "--out", str(tmp_path / "x.csv"), *extra]
+    assert words in _one_line_error(eval_lib.main, argv, capsys)
+
+
+def test_evaluate_missing_policy(tmp_path, capsys):
+    argv = ["--policy", str(tmp_path / "none"), "--out", str(tmp_path / "x.csv")]
+    assert "no policy checkpoint" in _one_line_error(eval_lib.main, argv, capsys)
+
+
+def test_env_config_errors(env):
+    with pytest.raises(env_lib.EnvError, match="layout"):
+        env_lib.EnvConfig(layout="nowhere")
+    with pytest.raises(env_lib.EnvError, match="ratio"):
+        env_lib.EnvConfig(ratio=0.1)
+    with pytest.raises(env_lib.EnvError, match="control_dt"):
+        env_lib.EnvConfig(control_dt=0.003)
+    with pytest.raises(env_lib.EnvError, match="randomization_fn"):
+        env_lib.wrap_for_training(env, randomization_fn=lambda s, r: s)
+
+
+def test_experiments_layout_matches_the_sweep_generator():
+    c = env_lib.terrain_config(env_lib.EnvConfig(layout="experiments"))
+    assert c == terrain_lib.TerrainConfig()
+    assert env_lib.terrain_config(env_lib.EnvConfig()).removed == 0
+
+
+@pytest.mark.slow
+def test_brax_ppo_train_accepts_the_env(env, monkeypatch):
+    """brax's own ``ppo.train`` runs on the environment (through ``wrap_for_training``).
+
+    brax 0.14.2's ``ppo.train`` calls ``jax.device_put_replicated``, which jax 0.10 removed;
+    the test puts it back for its call (one device: a leading axis of 1), which is all it
+    needs (measured: 123 s on the 2-core CPU). ``mjxplan.rl.train`` does not use ``ppo.train``.
+    """
+    import functools
+
+    def replicated(x, devices):
+        return jax.device_put(jax.tree.map(lambda a: jnp.stack([a] * len(devices)), x),
+                              devices[0])
+
+    monkeypatch.setattr(jax, "device_put_replicated", replicated, raising=False)
+    from brax.training.agents.ppo import networks as pn
+    from brax.training.agents.ppo import train as ppo
+    _, params, _ = ppo.train(
+        env, num_timesteps=40, episode_length=20, num_envs=4, batch_size=4, num_minibatches=2,
+        unroll_length=5, num_updates_per_batch=1, num_evals=0, run_evals=False,
+        wrap_env_fn=env_lib.wrap_for_training, use_pmap_on_reset=False,
+        network_factory=functools.partial(pn.make_ppo_networks,
+                                          policy_hidden_layer_sizes=(32, 32),
+                                          value_hidden_layer_sizes=(32, 32)))
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(params[1]))
