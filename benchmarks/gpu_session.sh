@@ -23,6 +23,8 @@
 #           environment its own sample), the classifier trained on the first, the predictor on
 #           their union (jump) or the level field alone (trot), as shipped before
 #           (results.tar.gz: rck/GAIT/...)
+#   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT),
+#           resumed from experiments/results/ppo (results.tar.gz: ppo/)
 #   throughput_plants  issue 19's throughput row alone (jump, batch 8192, randomized and ideal)
 #   plants  the plant issue's figures: controller accuracy on 256 random plans per gait on the
 #           ideal, nominal and randomized plants; throughput, jump, batch 8192, randomized and
@@ -155,6 +157,13 @@ robust_search)
 throughput_plants)
   timeout ${THR_S:-150} python3 -m benchmarks.controller --sections throughput --batch 8192 \
     --throughput-gaits jump --plants randomized,ideal > $R/throughput.txt 2>&1; pack ;;
+rl)
+  # issue 24's PPO policy, resumed from the committed run directory when there is one
+  # (stage RL_RATIO / RL_LAYOUT, default big stones everywhere, up to RL_STEPS in all)
+  mkdir -p $R/ppo; cp -r experiments/results/ppo/. $R/ppo/ 2>/dev/null
+  timeout $(left) python3 -m mjxplan.rl.train --out $R/ppo --steps ${RL_STEPS:-50000000} \
+    --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} > $R/rl_train.txt 2>&1
+  pack ;;
 search_more)
   B="python3 -m benchmarks.search --out /tmp/sb"
   timeout ${MORE_S:-400} $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \
