@@ -71,8 +71,8 @@ def main(argv=None) -> int:
     try:
         seeds = cli.parse_seeds(args.seeds, "--seeds")
         ratio = terrain_lib.check_ratio(args.ratio)
-        alphas = sweep.parse_floats(args.alphas, "--alphas")
-        betas = sweep.parse_floats(args.betas, "--betas")
+        alphas = cli.parse_floats(args.alphas, "--alphas")
+        betas = cli.parse_floats(args.betas, "--betas")
         gaits = sweep.parse_gaits(args.gaits)
         sweep.check_methods([args.method])
     except ValueError as e:

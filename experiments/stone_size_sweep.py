@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         seeds = cli.parse_seeds(args.seeds, "--seeds")
-        ratios = [terrain_lib.check_ratio(r) for r in sweep.parse_floats(args.ratios, "--ratios")]
+        ratios = [terrain_lib.check_ratio(r) for r in cli.parse_floats(args.ratios, "--ratios")]
         gaits = sweep.parse_gaits(args.gaits)
         methods = sweep.check_methods([m for m in args.methods.split(",") if m])
     except ValueError as e:

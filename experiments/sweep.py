@@ -327,8 +327,3 @@ def check_methods(methods: list[str]) -> list[str]:
     return methods
 
 
-def parse_floats(text: str, name: str) -> list[float]:
-    try:
-        return [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{name} must be comma-separated numbers, got {text!r}") from None

@@ -209,6 +209,14 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
     return Batching(min(envs, max(num_searches, 1)), k, plants)
 
 
+def parse_floats(text: str, name: str) -> list[float]:
+    """"0.7,0.5" -> [0.7, 0.5] (``name``: the option, for the one-line error message)."""
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{name} must be comma-separated numbers, got {text!r}") from None
+
+
 def parse_seeds(text: str, name: str = "--env-seed") -> list[int]:
     """"7" -> [7]; "0-99" -> [0, ..., 99]; "1,4,9" -> [1, 4, 9] (``name``: the option, for the
     error message)."""

@@ -257,7 +257,8 @@ def sanitize(x: jax.Array) -> jax.Array:
     return jnp.clip(jnp.nan_to_num(x, nan=0.0, posinf=1e3, neginf=-1e3), -1e3, 1e3)
 
 
-def _finite(d: mjx.Data) -> jax.Array:
+def data_finite(d: mjx.Data) -> jax.Array:
+    """[] bool: every position and velocity of ``d`` is finite."""
     return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
 
 
@@ -363,7 +364,7 @@ def _rollout(robot, config, params, plan, qpos, qvel, residual_fn, model,
         tau = jnp.nan_to_num(tau)
         applied, torques = plant_lib.actuate(plant, tau, true.dq, carry.torques)
         d_next = step_with_torques(robot, carry.d, applied, model)
-        ok = _finite(d_next) & ~carry.failed
+        ok = data_finite(d_next) & ~carry.failed
         d_next = jax.tree.map(lambda a, b: jnp.where(ok, a, b), d_next, carry.d)
         sensed, terms = _measure(robot, plant, d_next, jax.random.fold_in(carry.key, carry.cs.step),
                                  carry.terms)

@@ -302,7 +302,7 @@ class SteppingStones(brax_base.Env):
 
         (d, buffer), (collision, tau2) = jax.lax.scan(
             physics, (state.pipeline_state, info["torques"]), None, length=self.n_frames)
-        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        finite = rollout_lib.data_finite(d)
         d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, state.pipeline_state)
         # Where the feet are, and the failure tests.
         feet = self.contact_points(d)

@@ -198,23 +198,12 @@ def parser() -> cli.Parser:
     return p
 
 
-def parse_ratios(text: str) -> list[float]:
-    """"0.7,0.5" -> [0.7, 0.5]; a one-line ValueError for anything else."""
-    out = []
-    for part in text.split(","):
-        try:
-            out.append(terrain_lib.check_ratio(part.strip()))
-        except terrain_lib.TerrainError as e:
-            raise ValueError(f"--ratios: {e}") from None
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     try:
         seeds = cli.parse_seeds(args.seeds, "--seeds")
-        ratios = parse_ratios(args.ratios)
+        ratios = [terrain_lib.check_ratio(r) for r in cli.parse_floats(args.ratios, "--ratios")]
         records.read(args.out)                          # a CSV of another schema: one line
     except (ValueError, OSError) as e:
         p.error(str(e))
