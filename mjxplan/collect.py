@@ -153,6 +153,18 @@ class CollectConfig:
 PLANT_KEY, NOISE_KEY = 1, 2
 
 
+def round_key(seed: int, round_index: int) -> jax.Array:
+    """The PRNG key of round ``round_index`` of a collection with ``seed``."""
+    return jax.random.fold_in(jax.random.key(seed), round_index)
+
+
+def round_plants(robot: robot_lib.Robot, config: CollectConfig, key: jax.Array) -> plant_lib.Plant:
+    """The plants [B] of the round with ``key`` (``round_key``): environment i of the round
+    (rows i * T .. (i + 1) * T - 1 of its shard) simulated plant i."""
+    return plant_lib.batch(config.plant, robot, jax.random.fold_in(key, PLANT_KEY),
+                           config.num_envs)
+
+
 def make_round_fn(robot: robot_lib.Robot, config: CollectConfig):
     """The jittable functions of one round.
 
@@ -171,8 +183,7 @@ def make_round_fn(robot: robot_lib.Robot, config: CollectConfig):
                                      forward=(pd.forward_min, pd.forward_max),
                                      lateral=pd.lateral, perturbation=pd.perturbation,
                                      height=pd.height)
-        plants = plant_lib.batch(config.plant, robot, jax.random.fold_in(key, PLANT_KEY),
-                                 config.num_envs)
+        plants = round_plants(robot, config, key)
         keys = jax.random.split(jax.random.fold_in(key, NOISE_KEY), config.num_envs)
         return plans, plants, keys
 
@@ -236,7 +247,7 @@ class Collector:
         self._compiled = None
 
     def key(self, round_index: int) -> jax.Array:
-        return jax.random.fold_in(jax.random.key(self.config.seed), round_index)
+        return round_key(self.config.seed, round_index)
 
     def _placed(self, round_index: int):
         """The round's inputs ([B, ...] each), computed whole in every process (a few KB) and

@@ -217,8 +217,10 @@ def height_range(datasets) -> float:
                default=0.0)
 
 
-def init_params(config: NetworkConfig, key: jax.Array) -> Any:
-    return module(config).init(key, jnp.zeros((1, dataset.FEATURE_DIM)))["params"]
+def init_params(config: NetworkConfig, key: jax.Array, inputs: int = dataset.FEATURE_DIM) -> Any:
+    """Fresh parameters of a network of ``inputs`` features (the transition features unless
+    told otherwise: an experiment may add its own)."""
+    return module(config).init(key, jnp.zeros((1, inputs)))["params"]
 
 
 def save(path: str | Path, model: TrainedModel, extra: dict[str, Any] | None = None) -> None:

@@ -227,7 +227,7 @@ def fit(kind: str, x: np.ndarray, y: np.ndarray, x_val: np.ndarray, y_val: np.nd
         y_mean, y_std = _stats(y)
     mlp = networks.module(net_cfg)
     key_init, key_train = jax.random.split(jax.random.key(config.seed))
-    params = networks.init_params(net_cfg, key_init)
+    params = networks.init_params(net_cfg, key_init, x.shape[1])
     n = len(x)
     batch_size = min(config.batch_size, n)     # a tiny dataset: one full batch per epoch
     steps = max(n // batch_size, 1)
