@@ -4,6 +4,11 @@
     python -m experiments.stone_size_sweep                    # the full sweep, resumable
     python -m experiments.stone_size_sweep --plot-only        # figure and table from the CSV
 
+The RL baseline (issue 24): the rows ``python -m mjxplan.rl.evaluate`` writes (method ``ppo``,
+the nominal plant), ``--policy CSV`` (default ``OUT/ppo.csv`` when it exists), join the table
+(method ``ppo``, success rate and episodes only: a policy does not search) and the figure's
+success panel as one more line per gait panel, over the same seeds.
+
 Writes ``OUT/stone_size_sweep.csv`` (one row per search; a rerun skips the rows present),
 ``OUT/stone_size_sweep_runs.csv`` (process time per run of a gait and adjustment),
 ``OUT/stone_size_sweep.png`` (success rate, verification rollouts, search time and contact
@@ -32,6 +37,8 @@ def parser() -> cli.Parser:
     p.add_argument("--methods", default=",".join(sweep.METHODS),
                    help="comma-separated subset of %(default)s")
     p.add_argument("--plot-only", action="store_true", help="only redraw figure and table")
+    p.add_argument("--policy", help="the policy's evaluation rows (mjxplan.rl.evaluate --out; "
+                                    "default OUT/ppo.csv when it exists)")
     return p
 
 
@@ -40,24 +47,45 @@ def cells(gaits, ratios, methods) -> list[sweep.Cell]:
     return [sweep.Cell(g, r, m) for r in sorted(ratios) for g in gaits for m in methods]
 
 
-def report(csv_path: Path, seeds: set[int], out: Path) -> str:
-    """Writes the figure and the markdown table; returns the table."""
+#: The records' method of a policy's rows (``mjxplan.rl.evaluate.METHOD``; not imported: the
+#: RL extra is optional).
+POLICY_METHOD = "ppo"
+
+
+def _order(method: str) -> int:
+    """Table order: the search methods as ``sweep.METHODS``, then the policy."""
+    return list(sweep.METHODS).index(method) if method in sweep.METHODS else len(sweep.METHODS)
+
+
+def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None = None) -> str:
+    """Writes the figure and the markdown table; returns the table. ``policy_csv``: a
+    policy's evaluation rows, drawn beside the searches (their ``ppo`` rows over ``seeds``)."""
     rows = [r for r in records.read(csv_path) if sweep.in_setting(r)]
     stats = sweep.summarize([r for r in rows if r["alpha"] == "0" and r["beta"] == "0"], seeds)
+    policy = [r for r in records.read(policy_csv) if r["method"] == POLICY_METHOD] \
+        if policy_csv is not None else []
+    stats.update(sweep.summarize(policy, seeds))
+    rows += policy
     side = {r["size_ratio"]: float(r["stone_side_cm"]) for r in rows}
     lines = ["| gait | method | stone side cm | searches | success % | verification rollouts "
              "| search s | iterations | contact error cm |", "|" + "---|" * 9]
     curves: dict[tuple[str, str], dict[str, list]] = {}
     for (g, ratio, m, _, _), s in sorted(stats.items(), key=lambda kv: (
-            kv[0][0], list(sweep.METHODS).index(kv[0][2]), -float(kv[0][1]))):
+            kv[0][0], _order(kv[0][2]), -float(kv[0][1]))):
+        searched = m != POLICY_METHOD                  # a policy: success and episodes only
         lines.append(f"| {g} | {m} | {side[ratio]:.1f} | {s.searches} | {s.success_pct:.0f} | "
-                     f"{s.rollouts:.2f} | {s.seconds:.2f} | {s.iterations:.0f} | "
-                     f"{s.contact_error_cm:.2f} |")
+                     + (f"{s.rollouts:.2f} | {s.seconds:.2f} | {s.iterations:.0f} | "
+                        f"{s.contact_error_cm:.2f} |" if searched else "- | - | - | - |"))
         c = curves.setdefault((g, m), {"side_cm": [], **{k: [] for k in METRICS}})
         c["side_cm"].append(side[ratio])
         for k in METRICS:
-            c[k].append(getattr(s, k))
+            c[k].append(getattr(s, k) if searched or k == "success_pct" else float("nan"))
     text = "\n".join(lines) + f"\n\n{sweep.footer(csv_path, 'Sweep')}\n"
+    if policy:
+        text += (f"\nPolicy rows ({POLICY_METHOD}): {policy_csv}, "
+                 f"{', '.join(sorted({r['networks'] for r in policy}))}, "
+                 f"{', '.join(sorted({r['plant'] for r in policy}))} plant; a row per episode "
+                 "(python -m mjxplan.rl.evaluate).\n")
     (out / "stone_size_sweep.md").write_text(text)
     paper = {f"paper {g} dyn+adjust (Table 2)": dict(
         side_cm=[7.0], **dict(zip(("success_pct", "rollouts", "seconds", "iterations",
@@ -87,6 +115,9 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.policy and not Path(args.policy).is_file():
+        print(f"error: --policy {args.policy}: no such file", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "stone_size_sweep.csv"
@@ -98,7 +129,8 @@ def main(argv=None) -> int:
         if distributed.is_main():
             print(f"{n} searches run; results in {csv_path}")
     if distributed.is_main():                   # once every process is done (run_share)
-        print(report(csv_path, set(seeds), out))
+        policy = Path(args.policy) if args.policy else out / "ppo.csv"
+        print(report(csv_path, set(seeds), out, policy if policy.exists() else None))
     return 0
 
 

@@ -227,7 +227,9 @@ def summarize(rows: list[dict], seeds: set[int] | None = None) -> dict[tuple, Su
     out = {}
     for key, rs in groups.items():
         ok = [r for r in rs if r["success"] == "1"]
-        mean = (lambda f: float(np.mean([float(r[f]) for r in ok])) if ok else float("nan"))
+        # (a field left empty, as a policy's contact error, is no number: NaN)
+        mean = (lambda f: float(np.mean([float(r[f] or "nan") for r in ok])) if ok
+                else float("nan"))
         out[key] = Summary(len(rs), 100.0 * len(ok) / len(rs), mean("verification_rollouts"),
                            mean("wall_seconds"), mean("iterations"), mean("contact_error_cm"))
     return out

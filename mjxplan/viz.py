@@ -308,7 +308,7 @@ def terrain_png(path: str | os.PathLike, terrain: Any, plan: np.ndarray | None =
 
 
 _METHOD_COLOURS = {"kin": "tab:gray", "kin+adjust": "tab:orange", "dyn": "tab:blue",
-                   "dyn+adjust": "tab:green"}
+                   "dyn+adjust": "tab:green", "ppo": "tab:red"}
 
 
 def sweep_png(path: str | os.PathLike, curves: Mapping[tuple[str, str], Mapping[str, Any]],
@@ -318,8 +318,8 @@ def sweep_png(path: str | os.PathLike, curves: Mapping[tuple[str, str], Mapping[
 
     Args:
       curves: (gait, method) -> {"side_cm": [N], metric: [N] for each metric}; the method picks
-        the colour ("kin", "kin+adjust", "dyn", "dyn+adjust"), the gait the line style (jump
-        solid, trot dashed).
+        the colour ("kin", "kin+adjust", "dyn", "dyn+adjust", "ppo": the RL policy), the gait
+        the line style (jump solid, trot dashed); NaN values are not drawn.
       metrics: metric key -> axis label, in panel order.
       reference: label -> {"side_cm": [M], metric: [M]}, drawn as black markers (for example
         published numbers).

@@ -43,6 +43,7 @@ def test_tables_from_the_csv(tmp_path):
     _rows(tmp_path / "stone_size_sweep.csv", cell, [(0, False, 9, 9.0, "")], plant="nominal")
     text = stone_size_sweep.report(tmp_path / "stone_size_sweep.csv", {0}, tmp_path)
     assert "| jump | kin | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 |" in text
+    assert "ppo" not in text
     h = sweep.Cell("trot", 0.5, "dyn+adjust", 0.4, 0.2)
     _rows(tmp_path / "heuristics.csv", h, [(0, True, 2, 1.5, "0.3")])
     table = heuristics.table(tmp_path / "heuristics.csv", {0}, 0.5, "dyn+adjust")
@@ -50,11 +51,29 @@ def test_tables_from_the_csv(tmp_path):
     assert "| α=0.4, β=0.2 (paper) | 52% | 3.11 | 13.90 | 513.4 | 1.16 |" in table
 
 
+def test_policy_rows_join_the_sweep_table(tmp_path):
+    """A policy's evaluation rows (mjxplan.rl.evaluate's schema: method ppo, no contact error)
+    become the table's ppo rows, success and episodes only, over the sweep's seeds."""
+    cell = sweep.Cell("trot", 0.5, "dyn+adjust")
+    _rows(tmp_path / "stone_size_sweep.csv", cell, [(0, True, 2, 1.5, "0.3")])
+    policy = tmp_path / "ppo.csv"
+    for seed, ok in ((0, True), (1, False), (2, True)):        # seed 2: not a sweep seed
+        records.append(policy, records.SearchRecord(
+            seed, "trot", 0.5, "ppo", False, 0.0, 0.0, ok, 0, 0, 0, 0.01, math.nan,
+            device="cpu", plant="nominal", kinematics="none", networks="ppo"))
+    text = stone_size_sweep.report(tmp_path / "stone_size_sweep.csv", {0, 1}, tmp_path, policy)
+    assert "| trot | dyn+adjust | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 |" in text
+    assert "| trot | ppo | 7.0 | 2 | 50 | - | - | - | - |" in text
+    assert text.index("dyn+adjust | 7.0") < text.index("ppo | 7.0")
+
+
 @pytest.mark.parametrize("main, args, expect", [
     (stone_size_sweep.main, ["--ratios", "0.5,big"], "--ratios must be"),
     (stone_size_sweep.main, ["--ratios", "3"], "out of range"),
     (stone_size_sweep.main, ["--methods", "dyn,fast"], "unknown method 'fast'"),
     (stone_size_sweep.main, ["--gaits", "walk"], "unknown gait 'walk'"),
+    (stone_size_sweep.main, ["--plot-only", "--policy", "/nonexistent/ppo.csv"],
+     "--policy /nonexistent/ppo.csv: no such file"),
     (heuristics.main, ["--seeds", "x"], "--seeds must be"),
     (heuristics.main, ["--method", "dyn+magic"], "unknown method"),
 ])
