@@ -13,7 +13,11 @@
 #           (results.tar.gz: exp/); EXP_ARGS adds options (say --max-rollouts 32)
 #   experiments  both at once until the deadline: ten processes sharing the GPU (the sweep per
 #           gait and adjustment, the grid per gait and alpha), appending to the same CSVs in
-#           exp/; groups already complete in the committed CSVs end at once
+#           exp/; groups already complete in the committed CSVs end at once. EXP_SETTING
+#           (default ideal: experiments/results/gpu) or realistic (issue 21: nominal plant,
+#           K = 16, paper envelope; experiments/results/realistic, results.tar.gz: exp/ too)
+#   robustness  issue 21's plan robustness: the found plans of the realistic CSVs re-verified on
+#           64 fresh randomized plants (experiments.robustness) until the deadline
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
 #           8 and with 1 candidate per verification call
@@ -36,7 +40,10 @@
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
-cp experiments/results/gpu/*.csv $R/exp/ 2>/dev/null
+if [ "${EXP_SETTING:-ideal}" = realistic ]; then EXP_DIR=experiments/results/realistic
+else EXP_DIR=experiments/results/gpu; fi
+EXP_ARGS="--setting ${EXP_SETTING:-ideal} $EXP_ARGS"
+cp $EXP_DIR/*.csv $R/exp/ 2>/dev/null
 # written aside and moved, so a call stopped mid-pack still returns the last whole archive
 pack() { tar czf $OUT/.results.tmp -C $R . && mv $OUT/.results.tmp $OUT/results.tar.gz; }
 # seconds left before DEADLINE (default 570 s after the start: the device call's limit is 600)
@@ -164,6 +171,12 @@ rl)
   timeout $(left) python3 -m mjxplan.rl.train --out $R/ppo --steps ${RL_STEPS:-50000000} \
     --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} > $R/rl_train.txt 2>&1
   pack ;;
+robustness)
+  for f in stone_size_sweep heuristics; do
+    [ -f $R/exp/$f.csv ] && timeout $(left) python3 -m experiments.robustness \
+      --results $R/exp/$f.csv > $R/robustness_$f.txt 2>&1
+    pack
+  done ;;
 search_more)
   B="python3 -m benchmarks.search --out /tmp/sb"
   timeout ${MORE_S:-400} $B --seeds 0-49 --variants jump:0.7:dyn:adjust:0.2:0.4 trot:0.5:dyn:adjust:0.2:0.4 \

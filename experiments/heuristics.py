@@ -1,5 +1,6 @@
 """The paper's Table 2 (safety and accuracy heuristics): an alpha x beta grid at the smallest
-stones (ratio 0.50, 7 cm), dyn + adjust, both gaits, seeds 0-99.
+stones (ratio 0.50, 7 cm), dyn + adjust, both gaits, seeds 0-99, in an experiment setting
+(``--setting realistic|ideal``, ``experiments.sweep``).
 
     python -m experiments.heuristics                   # the grid, resumable
     python -m experiments.heuristics --table-only      # the table from the CSV
@@ -37,9 +38,11 @@ def _row(name: str, s) -> str:
     return (f"| {name} | {s[0]:.0f}% | {s[1]:.2f} | {s[2]:.2f} | {s[3]:.1f} | {s[4]:.2f} |")
 
 
-def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
-    """The Table 2 layout: per gait, our grid rows (best success first), the paper's beside."""
-    rows = [r for r in records.read(csv_path) if sweep.in_setting(r)
+def table(csv_path: Path, seeds: set[int], ratio: float, method: str,
+          experiment: sweep.ExperimentSetting = sweep.SETTINGS["ideal"]) -> str:
+    """The Table 2 layout: per gait, our grid rows (best success first), the paper's beside;
+    the rows of ``experiment``."""
+    rows = [r for r in records.read(csv_path) if sweep.in_setting(r, experiment)
             and r["size_ratio"] == f"{ratio:g}" and sweep.row_key(r)[2] == method]
     stats = sweep.summarize(rows, seeds)
     lines = [f"Stone side {100 * ratio * terrain_lib.TerrainConfig().base_side:.1f} cm, "
@@ -61,7 +64,8 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str) -> str:
                     s.success_pct, s.rollouts, s.seconds, s.iterations, s.contact_error_cm)))
             if ab in paper:
                 lines.append(_row(f"{name} (paper)", paper[ab]))
-    lines += ["", sweep.footer(csv_path, "Grid")]
+    lines += ["", f"{experiment.describe()} ({sweep.plants_of(rows)}). "
+              + sweep.footer(csv_path, "Grid")]
     return "\n".join(lines) + "\n"
 
 
@@ -75,6 +79,7 @@ def main(argv=None) -> int:
         betas = cli.parse_floats(args.betas, "--betas")
         gaits = sweep.parse_gaits(args.gaits)
         sweep.check_methods([args.method])
+        experiment = sweep.experiment_of(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -85,14 +90,15 @@ def main(argv=None) -> int:
     if not args.table_only:
         cli.enable_compilation_cache()
         sweep.stop_on_sigterm()
-        cells = [sweep.Cell(g, ratio, args.method, a, b)
+        resolved = experiment.resolved()
+        cells = [sweep.Cell(g, ratio, args.method, a, b, experiment=resolved)
                  for g in gaits for a in alphas for b in betas]
         n = sweep.run_share(cells, seeds, csv_path, args)
         if distributed.is_main():
             print(f"{n} searches run; results in {csv_path}")
     if not distributed.is_main():               # process 0 writes the table, once every
         return 0                                # process is done (run_share)
-    text = table(csv_path, set(seeds), ratio, args.method)
+    text = table(csv_path, set(seeds), ratio, args.method, experiment)
     (out / "heuristics.md").write_text(text)
     print(text)
     return 0

@@ -1,5 +1,8 @@
 """The paper's Figure (search performance against stone size): stone size ratios x methods
-{kin, kin+adjust, dyn, dyn+adjust} x gaits x seeds, alpha = beta = 0.
+{kin, kin+adjust, dyn, dyn+adjust} x gaits x seeds, alpha = beta = 0, in an experiment setting
+(``--setting realistic``, the default: nominal plant, robust verification, the paper's
+envelope; ``--setting ideal``: the committed ideal-plant results; ``experiments.sweep``).
+The ratios: the paper's five (0.70-0.50) and 0.40 and 0.30 (5.6 and 4.2 cm) beyond them.
 
     python -m experiments.stone_size_sweep                    # the full sweep, resumable
     python -m experiments.stone_size_sweep --plot-only        # figure and table from the CSV
@@ -18,15 +21,19 @@ time and contact error are means over the successful searches (``experiments.swe
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
-from experiments import sweep
+from experiments import robustness, sweep
 from mjxplan import cli, distributed, records, terrain as terrain_lib
 
-RATIOS = "0.70,0.65,0.60,0.55,0.50"
+#: The paper's five ratios and two smaller ones (5.6 and 4.2 cm), where methods break.
+RATIOS = "0.70,0.65,0.60,0.55,0.50,0.40,0.30"
 METRICS = {"success_pct": "success rate (%)", "rollouts": "verification rollouts",
-           "seconds": "search time (s)", "contact_error_cm": "contact error (cm)"}
+           "seconds": "search time (s)", "iterations": "iterations",
+           "contact_error_cm": "contact error (cm)",
+           "robustness_pct": "plan robustness (% of 64 plants)"}
 
 
 def parser() -> cli.Parser:
@@ -42,9 +49,11 @@ def parser() -> cli.Parser:
     return p
 
 
-def cells(gaits, ratios, methods) -> list[sweep.Cell]:
+def cells(gaits, ratios, methods, experiment: sweep.ExperimentSetting = sweep.SETTINGS["ideal"]
+          ) -> list[sweep.Cell]:
     """Ordered so that a partial sweep already covers every method on the smallest stones."""
-    return [sweep.Cell(g, r, m) for r in sorted(ratios) for g in gaits for m in methods]
+    return [sweep.Cell(g, r, m, experiment=experiment)
+            for r in sorted(ratios) for g in gaits for m in methods]
 
 
 #: The records' method of a policy's rows (``mjxplan.rl.evaluate.METHOD``; not imported: the
@@ -57,30 +66,47 @@ def _order(method: str) -> int:
     return list(sweep.METHODS).index(method) if method in sweep.METHODS else len(sweep.METHODS)
 
 
-def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None = None) -> str:
+def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None = None,
+           experiment: sweep.ExperimentSetting = sweep.SETTINGS["ideal"]) -> str:
     """Writes the figure and the markdown table; returns the table. ``policy_csv``: a
-    policy's evaluation rows, drawn beside the searches (their ``ppo`` rows over ``seeds``)."""
-    rows = [r for r in records.read(csv_path) if sweep.in_setting(r)]
+    policy's evaluation rows, drawn beside the searches (their ``ppo`` rows over ``seeds``);
+    ``experiment``: the setting whose rows are summarised."""
+    rows = [r for r in records.read(csv_path) if sweep.in_setting(r, experiment)]
+    searched_rows = list(rows)
     stats = sweep.summarize([r for r in rows if r["alpha"] == "0" and r["beta"] == "0"], seeds)
     policy = [r for r in records.read(policy_csv) if r["method"] == POLICY_METHOD] \
         if policy_csv is not None else []
     stats.update(sweep.summarize(policy, seeds))
     rows += policy
     side = {r["size_ratio"]: float(r["stone_side_cm"]) for r in rows}
+    measured = robustness.read(csv_path)
+    by_cell: dict[tuple, list[dict]] = {}
+    for r in records.unique(searched_rows):
+        if int(r["env_seed"]) in seeds:
+            by_cell.setdefault(sweep.row_key(r), []).append(r)
     lines = ["| gait | method | stone side cm | searches | success % | verification rollouts "
-             "| search s | iterations | contact error cm |", "|" + "---|" * 9]
+             "| search s | iterations | contact error cm | plan robustness % |",
+             "|" + "---|" * 10]
     curves: dict[tuple[str, str], dict[str, list]] = {}
-    for (g, ratio, m, _, _), s in sorted(stats.items(), key=lambda kv: (
+    for key, s in sorted(stats.items(), key=lambda kv: (
             kv[0][0], _order(kv[0][2]), -float(kv[0][1]))):
+        g, ratio, m = key[:3]
         searched = m != POLICY_METHOD                  # a policy: success and episodes only
+        rob = 100 * robustness.mean_robustness(by_cell.get(key, []), measured)
         lines.append(f"| {g} | {m} | {side[ratio]:.1f} | {s.searches} | {s.success_pct:.0f} | "
                      + (f"{s.rollouts:.2f} | {s.seconds:.2f} | {s.iterations:.0f} | "
-                        f"{s.contact_error_cm:.2f} |" if searched else "- | - | - | - |"))
+                        f"{s.contact_error_cm:.2f} | "
+                        + (f"{rob:.0f} |" if rob == rob else "- |") if searched
+                        else "- | - | - | - | - |"))
         c = curves.setdefault((g, m), {"side_cm": [], **{k: [] for k in METRICS}})
         c["side_cm"].append(side[ratio])
+        values = {**dataclasses.asdict(s), "robustness_pct": rob}
         for k in METRICS:
-            c[k].append(getattr(s, k) if searched or k == "success_pct" else float("nan"))
-    text = "\n".join(lines) + f"\n\n{sweep.footer(csv_path, 'Sweep')}\n"
+            c[k].append(values[k] if searched or k == "success_pct" else float("nan"))
+    text = ("\n".join(lines) + f"\n\n{experiment.describe()} ({sweep.plants_of(searched_rows)})."
+            f" {sweep.footer(csv_path, 'Sweep')} Plan robustness: the found plans' mean share "
+            f"of {robustness.PLANTS} fresh randomized plants they succeed on "
+            f"(python -m experiments.robustness --results {csv_path}; - where not measured).\n")
     if policy:
         text += (f"\nPolicy rows ({POLICY_METHOD}): {policy_csv}, "
                  f"{', '.join(sorted({r['networks'] for r in policy}))}, "
@@ -94,11 +120,13 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
     try:
         from mjxplan import viz
         labels = dict(METRICS)
+        if not measured:                      # no robustness pass yet: no empty panel
+            labels.pop("robustness_pct")
         if sweep.largest_batch(csv_path) > 1:
             labels["seconds"] = "time to a plan, lock step (s)"
         viz.sweep_png(out / "stone_size_sweep.png", curves, labels, paper,
-                      title="search against stone size (alpha = beta = 0); solid jump, "
-                            "dashed trot")
+                      title=f"search against stone size (alpha = beta = 0), {experiment.name} "
+                            "setting; solid jump, dashed trot")
     except ImportError as e:
         print(f"no figure: {e}", file=sys.stderr)
     return text
@@ -112,6 +140,7 @@ def main(argv=None) -> int:
         ratios = [terrain_lib.check_ratio(r) for r in cli.parse_floats(args.ratios, "--ratios")]
         gaits = sweep.parse_gaits(args.gaits)
         methods = sweep.check_methods([m for m in args.methods.split(",") if m])
+        experiment = sweep.experiment_of(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -125,12 +154,14 @@ def main(argv=None) -> int:
     if not args.plot_only:
         cli.enable_compilation_cache()
         sweep.stop_on_sigterm()
-        n = sweep.run_share(cells(gaits, ratios, methods), seeds, csv_path, args)
+        n = sweep.run_share(cells(gaits, ratios, methods, experiment.resolved()), seeds,
+                            csv_path, args)
         if distributed.is_main():
             print(f"{n} searches run; results in {csv_path}")
     if distributed.is_main():                   # once every process is done (run_share)
         policy = Path(args.policy) if args.policy else out / "ppo.csv"
-        print(report(csv_path, set(seeds), out, policy if policy.exists() else None))
+        print(report(csv_path, set(seeds), out, policy if policy.exists() else None,
+                     experiment))
     return 0
 
 

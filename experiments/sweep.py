@@ -59,11 +59,50 @@ PAPER_TABLE2 = {("jump", 0.0, 0.0): (80, 5.27, 12.05, 270.4, 1.25),
                 ("trot", 0.4, 0.2): (52, 3.11, 13.9, 513.4, 1.16)}
 
 
-#: The plant the experiments verify on: the ideal one, as their committed results did (the
-#: realistic setting, the nominal plant with robust verification, is issue 21's).
-PLANT = "ideal"
-#: ... with the networks trained on the ideal plant (``networks.NETWORK_SETS``).
-NETWORKS = "ideal"
+@dataclasses.dataclass(frozen=True)
+class ExperimentSetting:
+    """What the experiments' searches verify on and prune with, recorded in every row.
+
+    Attributes:
+      name: the setting's name in tables (``SETTINGS``' key, or ``custom``).
+      plant: the plant candidates are verified on first (``PlannerConfig.plant``).
+      kinematics: the kinematic envelope (paper or compact).
+      networks: the network set (``PlannerConfig.networks``).
+      plants: K, plants per candidate (robust verification); None: the backend's default
+        (``cli.default_batching``: 1 on a CPU, ``cli.ACCELERATOR_PLANTS`` on an accelerator),
+        decided by ``resolved``.
+      plant_quorum: plants that must succeed (None: ``verify.default_quorum(K)``).
+    """
+
+    name: str
+    plant: str
+    kinematics: str
+    networks: str
+    plants: int | None = 1
+    plant_quorum: int | None = None
+
+    def resolved(self, backend: str | None = None) -> "ExperimentSetting":
+        """The setting with K and the quorum decided for ``backend`` (default JAX's)."""
+        from mjxplan import verify as verify_lib
+        k = self.plants or cli.default_batching(1, plants=None, backend=backend).plants
+        q = verify_lib.check_plants(self.plant, k, self.plant_quorum)
+        return dataclasses.replace(self, plants=k, plant_quorum=q)
+
+    def describe(self) -> str:
+        k = "K as the machine chose" if self.plants is None else (
+            f"K = {self.plants}" + (f", quorum {self.plant_quorum}" if self.plant_quorum
+                                    and self.plants > 1 else ""))
+        return (f"{self.name} setting: {self.plant} plant, {k}, {self.kinematics} envelope, "
+                f"{self.networks} networks")
+
+
+#: The experiments' settings: ``ideal``, the committed results' (the controller's own model
+#: measured exactly, one plant, the compact envelope, networks trained on the ideal plant);
+#: ``realistic`` (issue 21): the nominal plant, robust verification with the machine's K,
+#: the paper's envelope, the networks trained on randomized plants.
+SETTINGS = {"ideal": ExperimentSetting("ideal", "ideal", "compact", "ideal", 1, 1),
+            "realistic": ExperimentSetting("realistic", "nominal", "paper", "randomized", None,
+                                           None)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +112,7 @@ class Cell:
     method: str                 # a key of METHODS
     alpha: float = 0.0
     beta: float = 0.0
+    experiment: ExperimentSetting = SETTINGS["ideal"]
 
     @property
     def pruning(self) -> str:
@@ -89,17 +129,32 @@ class Cell:
 
     @property
     def setting(self) -> records.Setting:
-        """The cell's search setting (its records' shared fields)."""
+        """The cell's search setting (its records' shared fields; K decided, ``resolved``)."""
+        e = self.experiment
+        if e.plants is None or e.plant_quorum is None:
+            raise ValueError("resolve the experiment setting's K first (ExperimentSetting."
+                             "resolved)")
         return records.Setting(self.gait, self.size_ratio, self.pruning, self.adjust,
-                               self.alpha, self.beta, plant=PLANT, networks=NETWORKS)
+                               self.alpha, self.beta, plant=e.plant, plants=e.plants,
+                               plant_quorum=e.plant_quorum, kinematics=e.kinematics,
+                               networks=e.networks)
 
 
-def in_setting(row: dict) -> bool:
-    """The records row was searched in the experiments' setting (``PLANT``, one plant, the
-    compact envelope, ``NETWORKS``): the tables summarise those rows only, so searches of another setting in
-    the same CSV do not mix into them."""
-    return (row["plant"] == PLANT and row["plants"] == "1" and row["kinematics"] == "compact"
-            and row["networks"] == NETWORKS)
+def in_setting(row: dict, setting: ExperimentSetting = SETTINGS["ideal"]) -> bool:
+    """The records row was searched in ``setting`` (its plant, envelope and networks; its K
+    and quorum where the setting names them): the tables summarise those rows only, so
+    searches of another setting in the same CSV do not mix into them."""
+    return (row["plant"] == setting.plant and row["kinematics"] == setting.kinematics
+            and row["networks"] == setting.networks
+            and (setting.plants is None or row["plants"] == str(setting.plants))
+            and (setting.plant_quorum is None or setting.plants is None
+                 or row["plant_quorum"] == str(setting.plant_quorum)))
+
+
+def plants_of(rows: list[dict]) -> str:
+    """The K (quorum) values of ``rows``, for table footers: "K = 16 (quorum 12)"."""
+    ks = sorted({(int(r["plants"]), int(r["plant_quorum"])) for r in rows})
+    return ", ".join(f"K = {k}" + (f" (quorum {q})" if k > 1 else "") for k, q in ks) or "-"
 
 
 def row_key(row: dict) -> tuple[str, ...]:
@@ -142,14 +197,19 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
                 groups.setdefault((cell.gait, cell.adjust), []).append((cell, s))
     total = 0
     for (gait, adjust), jobs in groups.items():
-        batching = cli.default_batching(len(jobs), batch_envs, max_candidates, plants=1)
+        exp = jobs[0][0].experiment
+        if any(c.experiment != exp for c, _ in jobs):
+            raise ValueError("the cells of one run share one experiment setting")
+        batching = cli.default_batching(len(jobs), batch_envs, max_candidates,
+                                        plants=exp.plants)
         batch = batching.batch_envs
         planner = search_lib.Planner(search_lib.PlannerConfig(
-            gait=gait, adjust=adjust, max_candidates=batching.max_candidates, plant=PLANT,
-            networks=NETWORKS))
+            gait=gait, adjust=adjust, max_candidates=batching.max_candidates, plant=exp.plant,
+            plants=exp.plants, plant_quorum=exp.plant_quorum, networks=exp.networks))
         configs = {cell: search_lib.SearchConfig(
             method=cell.pruning, alpha=cell.alpha, beta=cell.beta,
-            max_iterations=max_iterations, max_rollouts=max_rollouts) for cell, _ in jobs}
+            max_iterations=max_iterations, max_rollouts=max_rollouts,
+            kinematics=exp.kinematics) for cell, _ in jobs}
         t0 = time.perf_counter()
         found: dict[Cell, list[int]] = {}
 
@@ -311,7 +371,48 @@ def add_common_arguments(p: cli.Parser) -> None:
     p.add_argument("--max-rollouts", type=cli.integer("--max-rollouts", True), default=None,
                    help="verification budget per search (default: no cap, as the paper)")
     p.add_argument("--out", default="experiments/results", help="directory of the results")
+    g = p.add_argument_group("setting (what candidates are verified on; recorded in every row)")
+    g.add_argument("--setting", default="realistic", choices=list(SETTINGS),
+                   help="realistic: " + SETTINGS["realistic"].describe().split(": ", 1)[1]
+                        + "; ideal: the committed results' (" + SETTINGS["ideal"].describe()
+                        .split(": ", 1)[1] + "); default %(default)s. The options below "
+                        "override a part of it")
+    g.add_argument("--plant", help="the plant candidates are verified on first")
+    g.add_argument("--plants", type=cli.integer("--plants", True),
+                   help="K, plants per candidate (realistic: 1 on a CPU, "
+                        f"{cli.ACCELERATOR_PLANTS} on an accelerator)")
+    g.add_argument("--plant-quorum", type=cli.integer("--plant-quorum", True),
+                   help="plants that must succeed (default three quarters of K)")
+    g.add_argument("--kinematics", help="kinematic envelope: paper or compact")
+    g.add_argument("--networks", help="network set (randomized, ideal) or a train --out "
+                                      "directory")
     cli.add_distributed_arguments(p)
+
+
+def experiment_of(args) -> ExperimentSetting:
+    """The experiment setting of parsed ``add_common_arguments`` options (K left to the
+    machine where neither the setting nor ``--plants`` names it); a one-line ValueError for
+    an unusable combination."""
+    from mjxplan import plant as plant_lib
+    from mjxplan import verify as verify_lib
+    from mjxplan.search.kinematics import KinematicLimits
+    e = SETTINGS[args.setting]
+    over = {k: v for k, v in (("plant", args.plant), ("plants", args.plants),
+                              ("plant_quorum", args.plant_quorum),
+                              ("kinematics", args.kinematics),
+                              ("networks", args.networks)) if v is not None}
+    if over:
+        e = dataclasses.replace(e, name="custom" if set(over) - {"plants", "plant_quorum"}
+                                else e.name, **over)
+        if "plants" in over and "plant_quorum" not in over:
+            e = dataclasses.replace(e, plant_quorum=None)
+    plant_lib.check_kind(e.plant)
+    KinematicLimits.named(e.kinematics)
+    if e.plants is not None:
+        verify_lib.check_plants(e.plant, e.plants, e.plant_quorum)
+    elif e.plant_quorum is not None:
+        raise ValueError("--plant-quorum needs --plants")
+    return e
 
 
 def parse_gaits(text: str) -> list[str]:

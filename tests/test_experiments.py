@@ -12,14 +12,16 @@ from experiments import heuristics, stone_size_sweep, sweep
 from mjxplan import records
 
 
-def _rows(path, cell, outcomes, plant=sweep.PLANT):
-    """Writes one record per (seed, success, rollouts, seconds, error cm) like sweep.run (on
-    ``plant``, with the experiments' networks)."""
+def _rows(path, cell, outcomes, plant=None):
+    """Writes one record per (seed, success, rollouts, seconds, error cm) like sweep.run (in
+    the cell's experiment setting, on ``plant`` where given)."""
+    e = cell.experiment
     for seed, ok, rollouts, seconds, err in outcomes:
         records.append(path, records.SearchRecord(
             seed, cell.gait, cell.size_ratio, cell.pruning, cell.adjust, cell.alpha, cell.beta,
             ok, 3, rollouts, rollouts, seconds, float(err) if err else math.nan, device="cpu",
-            plant=plant, networks=sweep.NETWORKS))
+            plant=plant or e.plant, plants=e.plants or 1, plant_quorum=e.plant_quorum or 1,
+            kinematics=e.kinematics, networks=e.networks))
 
 
 def test_summary_means_are_over_successful_searches(tmp_path):
@@ -42,7 +44,7 @@ def test_tables_from_the_csv(tmp_path):
     # a search of another setting in the same file stays out of the experiments' tables
     _rows(tmp_path / "stone_size_sweep.csv", cell, [(0, False, 9, 9.0, "")], plant="nominal")
     text = stone_size_sweep.report(tmp_path / "stone_size_sweep.csv", {0}, tmp_path)
-    assert "| jump | kin | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 |" in text
+    assert "| jump | kin | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 | - |" in text
     assert "ppo" not in text
     h = sweep.Cell("trot", 0.5, "dyn+adjust", 0.4, 0.2)
     _rows(tmp_path / "heuristics.csv", h, [(0, True, 2, 1.5, "0.3")])
@@ -62,9 +64,42 @@ def test_policy_rows_join_the_sweep_table(tmp_path):
             seed, "trot", 0.5, "ppo", False, 0.0, 0.0, ok, 0, 0, 0, 0.01, math.nan,
             device="cpu", plant="nominal", kinematics="none", networks="ppo"))
     text = stone_size_sweep.report(tmp_path / "stone_size_sweep.csv", {0, 1}, tmp_path, policy)
-    assert "| trot | dyn+adjust | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 |" in text
-    assert "| trot | ppo | 7.0 | 2 | 50 | - | - | - | - |" in text
+    assert "| trot | dyn+adjust | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 | - |" in text
+    assert "| trot | ppo | 7.0 | 2 | 50 | - | - | - | - | - |" in text
     assert text.index("dyn+adjust | 7.0") < text.index("ppo | 7.0")
+
+
+def test_settings_keep_their_rows_apart(tmp_path):
+    """Realistic rows (nominal plant, K = 16, paper envelope) and ideal ones in one CSV: each
+    setting's table counts its own, and says which setting and K it shows."""
+    path = tmp_path / "stone_size_sweep.csv"
+    real = sweep.dataclasses.replace(sweep.SETTINGS["realistic"]).resolved("gpu")
+    assert (real.plants, real.plant_quorum) == (16, 12)
+    assert sweep.SETTINGS["realistic"].resolved("cpu").plants == 1
+    _rows(path, sweep.Cell("jump", 0.3, "dyn", experiment=real), [(0, False, 4, 2.0, "")])
+    _rows(path, sweep.Cell("jump", 0.3, "dyn"), [(0, True, 1, 1.0, "0.2")])
+    ideal = stone_size_sweep.report(path, {0}, tmp_path)
+    assert "| jump | dyn | 4.2 | 1 | 100 |" in ideal and "ideal setting" in ideal
+    text = stone_size_sweep.report(path, {0}, tmp_path,
+                                   experiment=sweep.SETTINGS["realistic"])
+    assert "| jump | dyn | 4.2 | 1 | 0 |" in text
+    assert "realistic setting: nominal plant" in text and "K = 16 (quorum 12)" in text
+
+
+def test_setting_options():
+    p = stone_size_sweep.parser()
+    e = sweep.experiment_of(p.parse_args([]))
+    assert (e.name, e.plant, e.kinematics, e.networks, e.plants) == (
+        "realistic", "nominal", "paper", "randomized", None)
+    e = sweep.experiment_of(p.parse_args(["--setting", "ideal"]))
+    assert (e.plant, e.plants, e.kinematics) == ("ideal", 1, "compact")
+    e = sweep.experiment_of(p.parse_args(["--plants", "8"]))
+    assert (e.name, e.plants, e.resolved("cpu").plant_quorum) == ("realistic", 8, 6)
+    assert sweep.experiment_of(p.parse_args(["--kinematics", "compact"])).name == "custom"
+    cell = sweep.Cell("jump", 0.5, "dyn", experiment=e.resolved("cpu"))
+    assert cell.setting.plants == 8 and cell.setting.kinematics == "paper"
+    with pytest.raises(ValueError, match="resolve"):
+        sweep.Cell("jump", 0.5, "dyn", experiment=sweep.SETTINGS["realistic"]).setting
 
 
 @pytest.mark.parametrize("main, args, expect", [
@@ -74,6 +109,10 @@ def test_policy_rows_join_the_sweep_table(tmp_path):
     (stone_size_sweep.main, ["--gaits", "walk"], "unknown gait 'walk'"),
     (stone_size_sweep.main, ["--plot-only", "--policy", "/nonexistent/ppo.csv"],
      "--policy /nonexistent/ppo.csv: no such file"),
+    (stone_size_sweep.main, ["--setting", "ideal", "--plants", "8"], "ideal plant"),
+    (stone_size_sweep.main, ["--plants", "4", "--plant-quorum", "5"], "quorum must be"),
+    (stone_size_sweep.main, ["--kinematics", "loose"], "loose"),
+    (heuristics.main, ["--plant", "heavy"], "heavy"),
     (heuristics.main, ["--seeds", "x"], "--seeds must be"),
     (heuristics.main, ["--method", "dyn+magic"], "unknown method"),
 ])
@@ -118,3 +157,51 @@ def test_sigterm_records_the_running_group_and_exits():
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 143 and out.strip() == "recorded"
+
+
+def test_robustness_joins_the_sweep_table(tmp_path):
+    """Measured robustness rows (experiments.robustness's file) become the cell's plan
+    robustness: the mean over its found plans that have one."""
+    from experiments import robustness
+    path = tmp_path / "stone_size_sweep.csv"
+    cell = sweep.Cell("jump", 0.5, "dyn")
+    _rows(path, cell, [(0, True, 1, 1.0, "0.2"), (1, True, 1, 1.0, "0.2"),
+                       (2, False, 3, 2.0, "")])
+    rows = records.read(path)
+    for r, value in zip(rows[:2], (0.5, 1.0)):
+        records.append_row(robustness.robustness_path(path), robustness.FIELDS,
+                           [*records.key_of(r), 64, int(64 * value), value, "cpu", ""])
+    measured = robustness.read(path)
+    assert robustness.mean_robustness(rows, measured) == 0.75
+    assert math.isnan(robustness.mean_robustness(rows[2:], measured))
+    text = stone_size_sweep.report(path, {0, 1, 2}, tmp_path)
+    assert "| jump | dyn | 7.0 | 3 | 67 | 1.00 | 1.00 | 3 | 0.20 | 75 |" in text
+
+
+@pytest.mark.slow
+def test_robustness_measures_a_found_plan_once(tmp_path):
+    """A straight plan written as a found search row is verified on 2 fresh plants; the rerun
+    measures nothing."""
+    from experiments import robustness
+    from mjxplan import terrain as terrain_lib
+    seed = 6
+    plan = terrain_lib.straight_plan(terrain_lib.from_seed(seed, 0.5))
+    assert plan is not None
+    path = tmp_path / "s.csv"
+    records.append(path, records.SearchRecord(
+        seed, "jump", 0.5, "kin", False, 0.0, 0.0, True, 3, 1, 1, 1.0, 0.2,
+        plan=[list(map(int, p)) for p in plan], device="cpu", plant="nominal"))
+    assert robustness.measure(path, plants=2, batch_plans=1, progress=lambda *_: None) == 1
+    got = robustness.read(path)
+    assert list(got.values())[0] in (0.0, 0.5, 1.0)
+    assert robustness.measure(path, plants=2, batch_plans=1, progress=lambda *_: None) == 0
+
+
+def test_robustness_cli_errors(tmp_path, capsys):
+    from experiments import robustness
+    assert robustness.main(["--results", str(tmp_path / "none.csv")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    assert robustness.main(["--results", str(bad)]) == 2
+    assert "not a records CSV" in capsys.readouterr().err.strip()
