@@ -5,6 +5,7 @@
     python -m benchmarks.terrain --sections physics --batches 64 512
     python -m benchmarks.terrain --sections verify                 # on a GPU: 1 vs 64 plans
     python -m benchmarks.terrain --sections adjustment --plans docs/search/cpu_seeds0-49_*.csv
+    python -m benchmarks.terrain --sections adjustment --plans straight --ratios 0.5
 
 Sections (each appends its table to BENCHMARKS.md):
 - physics: physics steps/s of a joint-PD stand on flat ground and on stones (each robot its own
@@ -12,9 +13,10 @@ Sections (each appends its table to BENCHMARKS.md):
 - verify: wall time of one ``verify`` call for 1 plan and for 64 plans (straight plans, jump),
   compile apart; the ratio.
 - adjustment: the plans of search result CSVs (``--plans``, the search CLI's results.csv
-  format) verified on their terrains without and with the learned target adjustment, same
-  plans, one run, on ``--adjust-plant`` (default nominal): success and contact error over
-  each plan's own transitions.
+  format), or with ``--plans straight`` the straight-ahead plans of ``--seeds`` per gait
+  (``--gaits``) and ratio (``--ratios``), verified on their terrains without and with the
+  learned target adjustment, same plans, one run, on ``--adjust-plant`` (default nominal):
+  success and contact error over each plan's own transitions.
 - reference: per gait and stone ratio, the share of seeds (among ``--seeds``) with a
   straight-ahead plan (``terrain.straight_plan``) on which ``verify`` accepts it.
 """
@@ -147,38 +149,60 @@ def reference(n_seeds: int, plants: list[str], gaits=("jump", "trot"), ratios=RA
                               "steps one column (0.18 m) per transition."))
 
 
-def adjustment(csv_paths: list[str], checkpoints: str | None, plant: str = "nominal") -> None:
-    """The adjustment section on the ``plant`` (``_plants``: randomized, each plan its own
-    sample; noise keys from seed 8)."""
-    from pathlib import Path
-
-    from mjxplan import networks, records
+def _search_plan_sets(csv_paths: list[str]):
+    """(source, gait, ratio, terrains [B], footholds [B, T, 4, 3], own [B, T]) of the found
+    plans of each search result CSV (padded to its longest plan; ``own``: a plan's own
+    transitions)."""
+    from mjxplan import records
     from mjxplan.search import pad_plan
-    stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
-    rows = []
     for path in csv_paths:
         found = [r for r in records.records(path) if r.success]
         if not found:
             continue
-        gait, ratio = found[0].gait, found[0].size_ratio
         plans = [np.asarray(r.plan) for r in found]
         length = max(len(p) for p in plans)
-        terrains = [terrain_lib.from_seed(r.env_seed, ratio) for r in found]
-        tb = jax.tree.map(lambda *x: np.stack(x), *terrains)
+        terrains = [terrain_lib.from_seed(r.env_seed, found[0].size_ratio) for r in found]
         feet = np.stack([np.asarray(t.centers)[pad_plan(p, length)]
-                         for t, p in zip(terrains, plans)])                 # [B, T, 4, 3]
+                         for t, p in zip(terrains, plans)])
         own = np.arange(length)[None] < np.asarray([len(p) for p in plans])[:, None]
+        yield (path, found[0].gait, found[0].size_ratio,
+               jax.tree.map(lambda *x: np.stack(x), *terrains), feet, own)
+
+
+def _straight_plan_sets(gaits, ratios, n_seeds: int):
+    """The same for the straight-ahead plans of seeds 0 .. n_seeds - 1 (``_plans_for``),
+    per gait and ratio: plans no search chose, so neither setting is favoured."""
+    for ratio in ratios:
+        terrains, feet, seeds = _plans_for(np.arange(n_seeds), ratio)
+        for gait in gaits:
+            yield (f"straight plans, seeds 0-{n_seeds - 1}", gait, ratio, terrains, feet,
+                   np.ones(feet.shape[:2], bool))
+
+
+def adjustment(plan_sets, checkpoints: str | None, plant: str = "nominal") -> None:
+    """The adjustment section on the ``plant`` (``_plants``: randomized, each plan its own
+    sample; noise keys from seed 8) for ``plan_sets`` (``_search_plan_sets`` or
+    ``_straight_plan_sets``)."""
+    from pathlib import Path
+
+    from mjxplan import networks
+    stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
+    rows, sources = [], []
+    for source, gait, ratio, terrains, feet, own in plan_sets:
+        if source not in sources:
+            sources.append(source)
+        n = feet.shape[0]
         model = networks.load(Path(checkpoints) / gait / "predictor" if checkpoints
                               else networks.default_checkpoint(gait, "predictor"), "predictor")
         cfg = verify_lib.default_verify_config(gait)
-        plants = _plants(stones, plant, len(found))
-        keys = jax.random.split(jax.random.key(8), len(found))
+        plants = _plants(stones, plant, n)
+        keys = jax.random.split(jax.random.key(8), n)
         for name, fn in (("off", None), ("on", networks.adjustment_fn(model))):
-            v = jax.tree.map(np.asarray, verify_lib.verify(stones, tb, feet, cfg,
+            v = jax.tree.map(np.asarray, verify_lib.verify(stones, terrains, feet, cfg,
                                                              residual_fn=fn, plant=plants,
                                                              keys=keys))
             err = 100 * v.transitions.contact_error.mean(-1)[own]          # per transition
-            rows.append([gait, plant, f"{ratio:g}", name, len(found),
+            rows.append([gait, plant, f"{ratio:g}", name, n,
                          f"{100 * v.success.mean():.0f}",
                          f"{err.mean():.3f}", f"{np.median(err):.3f}",
                          f"{np.percentile(err, 95):.3f}"])
@@ -186,7 +210,9 @@ def adjustment(csv_paths: list[str], checkpoints: str | None, plant: str = "nomi
     print(common.append("Learned target adjustment on stepping stones (search plans, off vs on)",
                         ["gait", "plant", "ratio", "adjustment", "plans", "accepted %",
                          "contact err mean cm", "median cm", "p95 cm"], rows,
-                        notes="Plans: the found plans of " + ", ".join(csv_paths) + "; each "
+                        notes="Plans: " + ", ".join(
+                            s if s.startswith("straight") else "the found plans of " + s
+                            for s in sources) + "; each "
                               "verified on its own terrain; error over each plan's own "
                               "transitions; predictor checkpoints: "
                               + (checkpoints or "shipped (assets/checkpoints)") + "; plants: "
@@ -208,13 +234,27 @@ def main(argv=None) -> None:
     p.add_argument("--plans", nargs="+", default=[
         "docs/search/cpu_seeds0-49_jump_0.5_dyn_adjust_0.2_0.4.csv",
         "docs/search/cpu_seeds0-49_trot_0.5_dyn_adjust_0.2_0.4.csv"],
-        help="adjustment section: search result CSVs whose found plans are verified")
+        help="adjustment section: search result CSVs whose found plans are verified, or "
+             "'straight': the straight-ahead plans of --seeds, --gaits and --ratios")
     p.add_argument("--checkpoints", help="adjustment section: directory with GAIT/predictor "
                                          "checkpoints (default: the shipped ones)")
     p.add_argument("--adjust-plant", default="nominal",
                    help="adjustment section: the plant the plans are verified on (default "
                         "%(default)s)")
     args = p.parse_args(argv)
+
+    def gaits_of(text):
+        gaits = [g for g in text.split(",") if g]
+        if not gaits or any(g not in gait_lib.GAITS for g in gaits):
+            p.error(f"--gaits takes {', '.join(gait_lib.GAITS)}; got {text!r}")
+        return gaits
+
+    def ratios_of(values):
+        try:
+            return [terrain_lib.check_ratio(r) for r in values]
+        except terrain_lib.TerrainError as e:
+            p.error(str(e))
+
     sections = args.sections.split(",")
     if "physics" in sections:
         physics(args.batches, args.steps)
@@ -224,19 +264,16 @@ def main(argv=None) -> None:
         plants = [k for k in args.plants.split(",") if k]
         if not plants or any(k not in PLANTS for k in plants):
             p.error(f"--plants takes {', '.join(PLANTS)}; got {args.plants!r}")
-        gaits = [g for g in args.gaits.split(",") if g]
-        if not gaits or any(g not in gait_lib.GAITS for g in gaits):
-            p.error(f"--gaits takes {', '.join(gait_lib.GAITS)}; got {args.gaits!r}")
-        try:
-            ratios = [terrain_lib.check_ratio(r) for r in args.ratios]
-        except terrain_lib.TerrainError as e:
-            p.error(str(e))
-        reference(args.seeds, plants, gaits, ratios)
+        reference(args.seeds, plants, gaits_of(args.gaits), ratios_of(args.ratios))
     if "adjustment" in sections:
         kind = args.adjust_plant
         if kind not in PLANTS:
             p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {kind!r}")
-        adjustment(args.plans, args.checkpoints, kind)
+        if args.plans == ["straight"]:
+            sets = _straight_plan_sets(gaits_of(args.gaits), ratios_of(args.ratios), args.seeds)
+        else:
+            sets = _search_plan_sets(args.plans)
+        adjustment(sets, args.checkpoints, kind)
 
 
 if __name__ == "__main__":
