@@ -343,3 +343,24 @@ def sweep_png(path: str | os.PathLike, curves: Mapping[tuple[str, str], Mapping[
     if title:
         fig.suptitle(title, fontsize=10)
     return _save(fig, path)
+
+
+def learning_curve_png(path: str | os.PathLike, doc: Mapping[str, Any]) -> Path:
+    """A PPO run's learning curve (``mjxplan.rl.train``'s ``metrics.json`` document ``doc``):
+    mean episode return and success rate against environment steps, a dashed line where each
+    curriculum stage after the first began.
+
+    Raises:
+      ImportError: matplotlib is not installed.
+    """
+    rows = [r for r in doc["curve"] if r["episodes"]]
+    fig = _new_figure((9, 3.2))
+    x = [r["env_steps"] for r in rows]
+    for ax, key, scale, label in zip(fig.subplots(1, 2), ("mean_return", "success_rate"),
+                                     (1, 100), ("mean episode return", "success rate (%)")):
+        ax.plot(x, [scale * r[key] for r in rows], marker=".")
+        ax.set(xlabel="environment steps", ylabel=label)
+        for s in doc["stages"][1:]:
+            ax.axvline(s["from_env_steps"], color="0.6", lw=0.8, ls="--")
+    fig.suptitle(f"PPO stepping stones ({doc['machine']})", fontsize=8)
+    return _save(fig, path)

@@ -224,10 +224,22 @@ def _one_line_error(main, argv, capsys):
     (["--seed", "x"], "--seed"),
     (["--plant", "robot"], "plant"),
     (["--num-envs", "3"], "num_envs"),
+    (["--init-noise-std", "0"], "init_noise_std"),
 ])
 def test_train_bad_options(tmp_path, capsys, extra, words):
     argv = ["--out", str(tmp_path / "r"), "--steps", "40", *TINY, *extra]
     assert words in _one_line_error(train_lib.main, argv, capsys)
+
+
+def test_learning_curve_png(tmp_path):
+    """The figure of a metrics.json document: a curve with a second curriculum stage."""
+    pytest.importorskip("matplotlib")
+    from mjxplan import viz
+    curve = [{"env_steps": 100 * i, "episodes": 4 * (i > 0), "mean_return": -1.0 + i,
+              "success_rate": 0.1 * i} for i in range(4)]
+    doc = {"curve": curve, "machine": "cpu", "stages": [{"from_env_steps": 0},
+                                                        {"from_env_steps": 200}]}
+    assert viz.learning_curve_png(tmp_path / "c.png", doc).stat().st_size > 0
 
 
 def test_train_unreadable_checkpoint(tmp_path, capsys):

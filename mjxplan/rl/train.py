@@ -91,6 +91,8 @@ class PPOConfig:
       normalize_observations: running mean / std normalisation of observations.
       policy_hidden: policy MLP layer sizes, comma-separated.
       value_hidden: value MLP layer sizes, comma-separated.
+      init_noise_std: the policy's initial exploration noise (brax's learned per-action scale
+        of the normal before the tanh; brax's default 1.0).
       steps_per_chunk: training steps between checkpoints (one compiled call).
       seed: PRNG seed of networks, rollouts and episodes.
     """
@@ -111,6 +113,7 @@ class PPOConfig:
     normalize_observations: bool = True
     policy_hidden: str = "512,256,128"
     value_hidden: str = "512,256,128"
+    init_noise_std: float = 1.0
     steps_per_chunk: int = 5
     seed: int = 0
 
@@ -149,6 +152,8 @@ def check_ppo(c: PPOConfig) -> PPOConfig:
         v = getattr(c, f)
         if not math.isfinite(v) or v < 0:
             raise ValueError(f"{f} must be a finite number >= 0, got {v}")
+    if not (math.isfinite(c.init_noise_std) and c.init_noise_std > 0):
+        raise ValueError(f"init_noise_std must be a finite number > 0, got {c.init_noise_std}")
     layer_sizes(c.policy_hidden, "policy_hidden")
     layer_sizes(c.value_hidden, "value_hidden")
     return c
@@ -177,7 +182,8 @@ def make_networks(observation_size: int, ppo: PPOConfig) -> ppo_networks.PPONetw
     return ppo_networks.make_ppo_networks(
         observation_size, env_lib.ACTION_SIZE, preprocess_observations_fn=normalize,
         policy_hidden_layer_sizes=layer_sizes(ppo.policy_hidden, "policy_hidden"),
-        value_hidden_layer_sizes=layer_sizes(ppo.value_hidden, "value_hidden"))
+        value_hidden_layer_sizes=layer_sizes(ppo.value_hidden, "value_hidden"),
+        init_noise_std=ppo.init_noise_std)
 
 
 def make_optimizer(ppo: PPOConfig) -> optax.GradientTransformation:
@@ -506,9 +512,12 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
                  f"reward/step {row['reward_mean']:.3f} | checkpoint saved")
     doc = _metrics_doc(out, env_steps, wall + this_wall, history, stages, env_config, ppo, tr)
     if plot:
-        note = plot_curve(out, doc)
-        if note:
-            progress(note)
+        try:
+            from mjxplan import viz
+            viz.learning_curve_png(out / "learning_curve.png", doc)
+        except ImportError:
+            progress("matplotlib is not installed: no learning_curve.png (pip install -e "
+                     "'.[viz]')")
     return RunResult(env_steps, chunks, resumed, compile_s, this_wall, doc)
 
 
@@ -526,31 +535,6 @@ def _metrics_doc(out: Path, env_steps: int, wall: float, history: list, stages: 
     tmp.write_text(json.dumps(doc, indent=1) + "\n")
     tmp.replace(out / "metrics.json")
     return doc
-
-
-def plot_curve(out: str | Path, doc: dict) -> str | None:
-    """Draws ``learning_curve.png`` (mean episode return and success rate against environment
-    steps); returns a one-line note instead when matplotlib is missing."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return "matplotlib is not installed: no learning_curve.png (pip install -e '.[viz]')"
-    rows = [r for r in doc["curve"] if r["episodes"]]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.2))
-    x = [r["env_steps"] for r in rows]
-    for ax, key, scale, label in ((a, "mean_return", 1, "mean episode return"),
-                                  (b, "success_rate", 100, "success rate (%)")):
-        ax.plot(x, [scale * r[key] for r in rows], marker=".")
-        ax.set(xlabel="environment steps", ylabel=label)
-        for s in doc["stages"][1:]:                              # curriculum stages
-            ax.axvline(s["from_env_steps"], color="0.6", lw=0.8, ls="--")
-    fig.suptitle(f"PPO stepping stones ({doc['machine']})", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(Path(out) / "learning_curve.png", dpi=120)
-    plt.close(fig)
-    return None
 
 
 # --------------------------------------------------------------------------------------------
