@@ -224,7 +224,6 @@ def _one_line_error(main, argv, capsys):
     (["--seed", "x"], "--seed"),
     (["--plant", "robot"], "plant"),
     (["--num-envs", "3"], "num_envs"),
-    (["--init-noise-std", "0"], "init_noise_std"),
 ])
 def test_train_bad_options(tmp_path, capsys, extra, words):
     argv = ["--out", str(tmp_path / "r"), "--steps", "40", *TINY, *extra]

@@ -91,8 +91,6 @@ class PPOConfig:
       normalize_observations: running mean / std normalisation of observations.
       policy_hidden: policy MLP layer sizes, comma-separated.
       value_hidden: value MLP layer sizes, comma-separated.
-      init_noise_std: the policy's initial exploration noise (brax's learned per-action scale
-        of the normal before the tanh; brax's default 1.0).
       steps_per_chunk: training steps between checkpoints (one compiled call).
       seed: PRNG seed of networks, rollouts and episodes.
     """
@@ -113,7 +111,6 @@ class PPOConfig:
     normalize_observations: bool = True
     policy_hidden: str = "512,256,128"
     value_hidden: str = "512,256,128"
-    init_noise_std: float = 1.0
     steps_per_chunk: int = 5
     seed: int = 0
 
@@ -152,8 +149,6 @@ def check_ppo(c: PPOConfig) -> PPOConfig:
         v = getattr(c, f)
         if not math.isfinite(v) or v < 0:
             raise ValueError(f"{f} must be a finite number >= 0, got {v}")
-    if not (math.isfinite(c.init_noise_std) and c.init_noise_std > 0):
-        raise ValueError(f"init_noise_std must be a finite number > 0, got {c.init_noise_std}")
     layer_sizes(c.policy_hidden, "policy_hidden")
     layer_sizes(c.value_hidden, "value_hidden")
     return c
@@ -182,8 +177,7 @@ def make_networks(observation_size: int, ppo: PPOConfig) -> ppo_networks.PPONetw
     return ppo_networks.make_ppo_networks(
         observation_size, env_lib.ACTION_SIZE, preprocess_observations_fn=normalize,
         policy_hidden_layer_sizes=layer_sizes(ppo.policy_hidden, "policy_hidden"),
-        value_hidden_layer_sizes=layer_sizes(ppo.value_hidden, "value_hidden"),
-        init_noise_std=ppo.init_noise_std)
+        value_hidden_layer_sizes=layer_sizes(ppo.value_hidden, "value_hidden"))
 
 
 def make_optimizer(ppo: PPOConfig) -> optax.GradientTransformation:
