@@ -224,6 +224,7 @@ def _one_line_error(main, argv, capsys):
     (["--seed", "x"], "--seed"),
     (["--plant", "robot"], "plant"),
     (["--num-envs", "3"], "num_envs"),
+    (["--progress-speed-cap", "0"], "progress_speed_cap"),
 ])
 def test_train_bad_options(tmp_path, capsys, extra, words):
     argv = ["--out", str(tmp_path / "r"), "--steps", "40", *TINY, *extra]

@@ -43,14 +43,18 @@ episode starts; offsets from the fixed home pose instead dragged the feet off 7 
 Rewards per action (ours, in the spirit of Zhang et al.'s: progress toward the goal, staying
 on stones, no body contact, smooth actions; weights in ``EnvConfig``):
 
-    w_progress * (base-to-goal distance decrease) / control_dt
+    w_progress * min(base-to-goal distance decrease / control_dt, progress_speed_cap)
     + w_goal * (fraction of feet on their goal stone) + w_success at success
     - w_termination at a failure (fall, body contact, a foot off the stone tops, NaN)
     - w_torque * mean over the physics steps of sum(torque^2)
     - w_action_rate * sum((action - previous action)^2)
 
 where the goal base position is the goal stones' centroid less the nominal stance's (as
-``terrain.start_qpos`` places the base on the start stones).
+``terrain.start_qpos`` places the base on the start stones). The cap and the termination
+penalty's size make falling toward the goal cost more than it gains: with the progress term
+uncapped (50 per metre) against a termination of 5, a policy after 122 880 CPU training
+steps (128 environments, ratio 0.9, stones everywhere) lunged 0.19 m toward the goal and fell
+in every episode (29 actions on average, return +4.4; standing still: 0).
 
 Episode end and success, with the verification's tests and their settings
 (``verify.default_verify_config("trot")``, ``rollout.RolloutConfig``):
@@ -130,6 +134,7 @@ class EnvConfig:
       kd: joint PD damping (N m s / rad).
       check_period: seconds between goal checks (success: ``goal_checks`` in a row).
       w_progress: weight of the base's approach to the goal (per m/s).
+      progress_speed_cap: the approach speed above which it earns no more (m/s).
       w_goal: weight of the fraction of feet on their goal stones (per action).
       w_success: reward at success.
       w_termination: penalty at a failure (fall, body contact, foot off the stone tops).
@@ -147,9 +152,10 @@ class EnvConfig:
     kd: float = robot_lib.HOLD_KD
     check_period: float = 0.5
     w_progress: float = 1.0
+    progress_speed_cap: float = 0.5
     w_goal: float = 0.5
     w_success: float = 10.0
-    w_termination: float = 5.0
+    w_termination: float = 20.0
     w_torque: float = 2e-5
     w_action_rate: float = 0.01
 
@@ -173,6 +179,8 @@ def check(config: EnvConfig) -> EnvConfig:
     if config.control_dt <= 0 or abs(steps - round(steps)) > 1e-6:
         raise EnvError(f"control_dt must be a positive multiple of 0.002 s, got "
                        f"{config.control_dt}")
+    if not config.progress_speed_cap > 0:
+        raise EnvError(f"progress_speed_cap must be positive, got {config.progress_speed_cap}")
     if config.check_period < config.control_dt:
         raise EnvError(f"check_period {config.check_period} is shorter than control_dt")
     for f in dataclasses.fields(config):
@@ -328,7 +336,7 @@ class SteppingStones(brax_base.Env):
         on_goal = terrain_lib.on_stones(terrain, terrain.goal, feet,
                                         self.verify_config.top_tolerance) & touching
         f = lambda b: b.astype(jnp.float32)                                         # noqa: E731
-        reward = (cfg.w_progress * progress / cfg.control_dt
+        reward = (cfg.w_progress * jnp.minimum(progress / cfg.control_dt, cfg.progress_speed_cap)
                   + cfg.w_goal * f(on_goal).mean()
                   + cfg.w_success * f(success)
                   - cfg.w_termination * f(failure)

@@ -399,8 +399,11 @@ def load_policy(out: str | Path, deterministic: bool = True):
     meta = latest_meta(out)
     if meta is None:
         raise CheckpointError(f"no policy checkpoint in {out} (expected {checkpoint_dir(out)})")
-    ppo = PPOConfig(**meta["ppo"])
-    env_config = env_lib.EnvConfig(**meta["env"])
+    try:
+        ppo, env_config = PPOConfig(**meta["ppo"]), env_lib.EnvConfig(**meta["env"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"the policy checkpoint in {out} has settings this version "
+                              f"cannot use ({e})") from None
     net = make_networks(env_lib.observation_size(env_config), ppo)
     template = jax.eval_shape(lambda k: init_state(net, ppo, meta["observation_size"], k),
                               jax.random.PRNGKey(0))
