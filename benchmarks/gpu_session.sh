@@ -16,8 +16,9 @@
 #           exp/; groups already complete in the committed CSVs end at once. EXP_SETTING
 #           (default ideal: experiments/results/gpu) or realistic (issue 21: nominal plant,
 #           K = 16, paper envelope; experiments/results/realistic, results.tar.gz: exp/ too)
-#   robustness  issue 21's plan robustness: the found plans of the realistic CSVs re-verified on
-#           64 fresh randomized plants (experiments.robustness) until the deadline
+#   robustness  issue 21's plan robustness: the found plans of EXP_SETTING's CSVs (say
+#           EXP_SETTING=realistic) re-verified on 64 fresh randomized plants
+#           (experiments.robustness) until the deadline
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
 #           8 and with 1 candidate per verification call

@@ -69,7 +69,7 @@ def agreement(gaits: list[str], n_plans: int, n_plants: int) -> None:
                          "ROC AUC, score = other runs' success rate"], rows,
                         notes="First transition from standing of random collection plans "
                               "(collect.default_plans(gait, 'randomized')), flat ground; plant "
-                              "and noise: each plan on the same randomized plants (plant."
+                              "and noise: each plan on randomized plants of its own (plant."
                               "PlantRanges, keys from seed 99), each run its own sensing noise; "
                               "noise only: each plan on one randomized plant of its own, each "
                               "run its own sensing noise."))
@@ -89,22 +89,24 @@ def plant_features(p: plant_lib.Plant) -> np.ndarray:
     return np.concatenate([np.asarray(c, np.float32).reshape(n, -1) for c in cols], 1)
 
 
-def plant_inputs(data: str) -> float:
+def plant_inputs(data: str) -> None:
     """How the classifier does on ``data`` without and with its plants as inputs."""
     arrays, manifest = dataset_lib.load(data)
     robot = robot_lib.load()
     cfg = collect.CollectConfig(gait=manifest["gait"], num_envs=manifest["num_envs"],
                                 plan_length=manifest["plan_length"], seed=manifest["seed"],
-                                plant=manifest["plant"])
+                                plant=manifest.get("plant", "ideal"))
     feats = np.concatenate([
         np.repeat(plant_features(collect.round_plants(robot, cfg, collect.round_key(cfg.seed, r))),
                   cfg.plan_length, axis=0) for r in range(manifest["shards"])])
     n = len(arrays["label"])
+    if len(feats) != n:
+        raise ValueError(f"{data}: {n} rows but {len(feats)} from its manifest's rounds")
     n_val = train.default_val_transitions(n)
     tcfg = train.TrainConfig(epochs=15, threshold=0.57)
     rows = []
     for inputs, x in (("transition", arrays["features"]),
-                      ("transition + plant", np.concatenate([arrays["features"], feats[:n]], 1))):
+                      ("transition + plant", np.concatenate([arrays["features"], feats], 1))):
         model, _ = train.fit("classifier", x[:-n_val], arrays["label"][:-n_val], x[-n_val:],
                              arrays["label"][-n_val:], tcfg)
         met = train.classifier_metrics(model, x[-n_val:], arrays["label"][-n_val:], 0.57)
@@ -115,7 +117,7 @@ def plant_inputs(data: str) -> float:
     print(common.append("Classifier with the plant as an input (randomized plants)",
                         ["gait", "inputs", "input size", "training transitions",
                          "held-out transitions", "ROC AUC", "accuracy", "recall at 0.57"],
-                        rows, notes=f"Dataset {data} ({manifest['plant']} plants); plant inputs: "
+                        rows, notes=f"Dataset {data} ({cfg.plant} plants); plant inputs: "
                                     f"{', '.join(PLANT_FEATURES)} (benchmarks.labels."
                                     "plant_features, per-joint fields averaged); 15 epochs, the "
                                     "shipped settings otherwise."))

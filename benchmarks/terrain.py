@@ -207,7 +207,7 @@ def adjustment(plan_sets, checkpoints: str | None, plant: str = "nominal") -> No
                          f"{err.mean():.3f}", f"{np.median(err):.3f}",
                          f"{np.percentile(err, 95):.3f}"])
             print(rows[-1], flush=True)
-    print(common.append("Learned target adjustment on stepping stones (search plans, off vs on)",
+    print(common.append("Learned target adjustment on stepping stones (plans off vs on)",
                         ["gait", "plant", "ratio", "adjustment", "plans", "accepted %",
                          "contact err mean cm", "median cm", "p95 cm"], rows,
                         notes="Plans: " + ", ".join(

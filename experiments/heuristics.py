@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from experiments import sweep
-from mjxplan import cli, distributed, records, terrain as terrain_lib
+from mjxplan import cli, distributed, terrain as terrain_lib
 
 GRID = "0,0.2,0.4"
 
@@ -42,8 +42,8 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str,
           experiment: sweep.ExperimentSetting = sweep.SETTINGS["ideal"]) -> str:
     """The Table 2 layout: per gait, our grid rows (best success first), the paper's beside;
     the rows of ``experiment``."""
-    rows = [r for r in records.read(csv_path) if sweep.in_setting(r, experiment)
-            and r["size_ratio"] == f"{ratio:g}" and sweep.row_key(r)[2] == method]
+    rows = [r for r in sweep.setting_rows(csv_path, experiment)
+            if r["size_ratio"] == f"{ratio:g}" and sweep.row_key(r)[2] == method]
     stats = sweep.summarize(rows, seeds)
     lines = [f"Stone side {100 * ratio * terrain_lib.TerrainConfig().base_side:.1f} cm, "
              f"{method}, seeds {min(seeds)}-{max(seeds)}; ours (searches per row in brackets) "
@@ -80,6 +80,7 @@ def main(argv=None) -> int:
         gaits = sweep.parse_gaits(args.gaits)
         sweep.check_methods([args.method])
         experiment = sweep.experiment_of(args)
+        resolved = experiment.resolved()
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -90,7 +91,6 @@ def main(argv=None) -> int:
     if not args.table_only:
         cli.enable_compilation_cache()
         sweep.stop_on_sigterm()
-        resolved = experiment.resolved()
         cells = [sweep.Cell(g, ratio, args.method, a, b, experiment=resolved)
                  for g in gaits for a in alphas for b in betas]
         n = sweep.run_share(cells, seeds, csv_path, args)
@@ -98,7 +98,11 @@ def main(argv=None) -> int:
             print(f"{n} searches run; results in {csv_path}")
     if not distributed.is_main():               # process 0 writes the table, once every
         return 0                                # process is done (run_share)
-    text = table(csv_path, set(seeds), ratio, args.method, experiment)
+    try:
+        text = table(csv_path, set(seeds), ratio, args.method, experiment)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     (out / "heuristics.md").write_text(text)
     print(text)
     return 0

@@ -8,12 +8,17 @@ search CLI's), its plan is verified again on ``--plants`` (64) randomized plants
 (``plant.PlantRanges``, the same plants for every plan, drawn from ``--plant-seed``, none of
 them the ones the search verified on), with the search's own target adjustment and networks,
 on its terrain (``terrain.from_seed``); the fraction of plants it succeeds on is the plan's
-robustness. ``--batch-plans`` plans per call (default: 1 on a CPU, 8 on an accelerator), each
-on every plant: one batched call of ``batch-plans x plants`` rollouts.
+robustness. ``--batch-plans`` plans per call (default: 1 on a CPU, 16 on an accelerator), each
+on every plant: one batched call of ``batch-plans x plants`` rollouts. Each plan runs its own
+transitions then the settle period (verification's test); a search that verified candidates
+of several lengths in one call (lock step, ``max_candidates`` > 1) ran its shorter ones with
+in-place cycles on the goal stones until the longest ended, so robustness is the plan's own
+test, not a replay of that call. Rows of a terrain file (no ``env_seed``) are skipped.
 
 Writes ``RESULTS_robustness.csv`` beside ``--results`` (``robustness_path``): the search's key
 fields (``records.KEY_FIELDS``), then ``robustness_plants``, ``succeeded``, ``robustness``,
-``device`` and ``commit``; a rerun skips the plans already there, so an interrupted run loses
+``plant_seed``, ``device`` and ``commit``; a rerun (with the same plants) skips the plans
+already there, so an interrupted run loses
 at most its running call. ``experiments.stone_size_sweep`` reads it for the figure's and
 table's robustness column (``mean_robustness``).
 """
@@ -31,12 +36,15 @@ from mjxplan import cli
 from mjxplan import records
 
 #: The robustness file's fields after the search's key fields.
-FIELDS = records.KEY_FIELDS + ("robustness_plants", "succeeded", "robustness", "device",
-                               "commit")
+FIELDS = records.KEY_FIELDS + ("robustness_plants", "plant_seed", "succeeded", "robustness",
+                               "device", "commit")
 #: Plants per plan (the issue's 64).
 PLANTS = 64
 #: Seed of the robustness plants (the search's are ``PlannerConfig.plant_seed``, 0).
 PLANT_SEED = 1
+#: Plans are padded to at least this many transitions (``PlannerConfig.max_transitions``'s
+#: default): one compiled shape whatever the plans.
+MAX_TRANSITIONS = 8
 
 
 def robustness_path(results: str | Path) -> Path:
@@ -45,15 +53,25 @@ def robustness_path(results: str | Path) -> Path:
     return results.with_name(results.stem + "_robustness.csv")
 
 
+def read_rows(results: str | Path) -> list[dict[str, str]]:
+    """The rows of the robustness file of ``results`` (none when it does not exist)."""
+    path = robustness_path(results)
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
 def read(results: str | Path) -> dict[tuple[str, ...], float]:
     """The robustness of the found plans of ``results`` by search key (``records.key_of``);
     empty when none was measured."""
-    path = robustness_path(results)
-    if not path.exists():
-        return {}
-    with path.open() as f:
-        return {tuple(r[k] for k in records.KEY_FIELDS): float(r["robustness"])
-                for r in csv.DictReader(f)}
+    return {tuple(r[k] for k in records.KEY_FIELDS): float(r["robustness"])
+            for r in read_rows(results)}
+
+
+def measured_with(results: str | Path) -> set[tuple[int, int]]:
+    """The (plants, plant seed) settings the robustness file of ``results`` was measured with."""
+    return {(int(r["robustness_plants"]), int(r["plant_seed"])) for r in read_rows(results)}
 
 
 def mean_robustness(rows: list[dict], measured: dict[tuple[str, ...], float]) -> float:
@@ -86,11 +104,17 @@ def measure(results: str | Path, plants: int = PLANTS, batch_plans: int | None =
     from mjxplan.search import pad_plan
 
     out = robustness_path(results)
+    other = measured_with(results) - {(plants, plant_seed)}
+    if other:
+        k, seed = sorted(other)[0]
+        raise ValueError(f"{out} was measured on {k} plants from seed {seed}; measure these "
+                         f"with --plants {k} --plant-seed {seed}, or into another file")
     done = set(read(results))
     todo = [r for r in records.unique(records.read(results))
-            if r["success"] == "1" and r["plan"] and records.key_of(r) not in done]
+            if r["success"] == "1" and r["plan"] and r["env_seed"]     # terrain files: none
+            and records.key_of(r) not in done]
     if batch_plans is None:
-        batch_plans = 1 if jax.default_backend() == "cpu" else 8
+        batch_plans = 1 if jax.default_backend() == "cpu" else 16
     robot = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     params = ctrl.default_params(robot)
     plant_batch, keys = verify_lib.verification_plants(robot, plants, "randomized", plant_seed)
@@ -103,7 +127,8 @@ def measure(results: str | Path, plants: int = PLANTS, batch_plans: int | None =
         fn = verify_lib.make_robust_verify_fn(robot, verify_lib.default_verify_config(gait),
                                               plants, 1, residual, batched_terrain=True)
         stones = [np.asarray(json.loads(r["plan"])) for r in rows]          # [T, 4] each
-        length = max(len(p) for p in stones)
+        # one compiled shape for every run: the planner's longest plans (8 transitions)
+        length = max([MAX_TRANSITIONS] + [len(p) for p in stones])
         order = sorted(range(len(rows)), key=lambda i: len(stones[i]))   # one length a call
         chunks: list[list[int]] = []
         for i in order:
@@ -123,7 +148,7 @@ def measure(results: str | Path, plants: int = PLANTS, batch_plans: int | None =
                    jnp.int32(len(stones[chunk[0]])), plant_batch, keys)
             frac = np.asarray(v.plant_success)
             for k, i in enumerate(chunk):
-                records.append_row(out, FIELDS, [*records.key_of(rows[i]), plants,
+                records.append_row(out, FIELDS, [*records.key_of(rows[i]), plants, plant_seed,
                                                  int(round(frac[k] * plants)), f"{frac[k]:.4f}",
                                                  records.device_kind(), records.commit()])
             n_done += len(chunk)
@@ -137,7 +162,7 @@ def parser() -> cli.Parser:
     p.add_argument("--plants", type=cli.integer("--plants", True), default=PLANTS,
                    help="randomized plants per plan (default %(default)s)")
     p.add_argument("--batch-plans", type=cli.integer("--batch-plans", True), default=None,
-                   help="plans per call (default 1 on a CPU, 8 on an accelerator)")
+                   help="plans per call (default 1 on a CPU, 16 on an accelerator)")
     p.add_argument("--plant-seed", type=cli.integer("--plant-seed", nonnegative=True),
                    default=PLANT_SEED, help="seed of the plants (default %(default)s)")
     return p

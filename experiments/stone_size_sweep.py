@@ -33,7 +33,7 @@ RATIOS = "0.70,0.65,0.60,0.55,0.50,0.40,0.30"
 METRICS = {"success_pct": "success rate (%)", "rollouts": "verification rollouts",
            "seconds": "search time (s)", "iterations": "iterations",
            "contact_error_cm": "contact error (cm)",
-           "robustness_pct": "plan robustness (% of 64 plants)"}
+           "robustness_pct": "plan robustness (%)"}
 
 
 def parser() -> cli.Parser:
@@ -71,7 +71,7 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
     """Writes the figure and the markdown table; returns the table. ``policy_csv``: a
     policy's evaluation rows, drawn beside the searches (their ``ppo`` rows over ``seeds``);
     ``experiment``: the setting whose rows are summarised."""
-    rows = [r for r in records.read(csv_path) if sweep.in_setting(r, experiment)]
+    rows = sweep.setting_rows(csv_path, experiment)
     searched_rows = list(rows)
     stats = sweep.summarize([r for r in rows if r["alpha"] == "0" and r["beta"] == "0"], seeds)
     policy = [r for r in records.read(policy_csv) if r["method"] == POLICY_METHOD] \
@@ -80,6 +80,8 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
     rows += policy
     side = {r["size_ratio"]: float(r["stone_side_cm"]) for r in rows}
     measured = robustness.read(csv_path)
+    k_rob = "/".join(str(k) for k, _ in sorted(robustness.measured_with(csv_path))) or str(
+        robustness.PLANTS)
     by_cell: dict[tuple, list[dict]] = {}
     for r in records.unique(searched_rows):
         if int(r["env_seed"]) in seeds:
@@ -105,7 +107,7 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
             c[k].append(values[k] if searched or k == "success_pct" else float("nan"))
     text = ("\n".join(lines) + f"\n\n{experiment.describe()} ({sweep.plants_of(searched_rows)})."
             f" {sweep.footer(csv_path, 'Sweep')} Plan robustness: the found plans' mean share "
-            f"of {robustness.PLANTS} fresh randomized plants they succeed on "
+            f"of {k_rob} fresh randomized plants they succeed on "
             f"(python -m experiments.robustness --results {csv_path}; - where not measured).\n")
     if policy:
         text += (f"\nPolicy rows ({POLICY_METHOD}): {policy_csv}, "
@@ -122,6 +124,8 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
         labels = dict(METRICS)
         if not measured:                      # no robustness pass yet: no empty panel
             labels.pop("robustness_pct")
+        else:
+            labels["robustness_pct"] = f"plan robustness (% of {k_rob} plants)"
         if sweep.largest_batch(csv_path) > 1:
             labels["seconds"] = "time to a plan, lock step (s)"
         viz.sweep_png(out / "stone_size_sweep.png", curves, labels, paper,
@@ -141,6 +145,7 @@ def main(argv=None) -> int:
         gaits = sweep.parse_gaits(args.gaits)
         methods = sweep.check_methods([m for m in args.methods.split(",") if m])
         experiment = sweep.experiment_of(args)
+        resolved = experiment.resolved()
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -154,14 +159,17 @@ def main(argv=None) -> int:
     if not args.plot_only:
         cli.enable_compilation_cache()
         sweep.stop_on_sigterm()
-        n = sweep.run_share(cells(gaits, ratios, methods, experiment.resolved()), seeds,
-                            csv_path, args)
+        n = sweep.run_share(cells(gaits, ratios, methods, resolved), seeds, csv_path, args)
         if distributed.is_main():
             print(f"{n} searches run; results in {csv_path}")
     if distributed.is_main():                   # once every process is done (run_share)
         policy = Path(args.policy) if args.policy else out / "ppo.csv"
-        print(report(csv_path, set(seeds), out, policy if policy.exists() else None,
-                     experiment))
+        try:
+            print(report(csv_path, set(seeds), out, policy if policy.exists() else None,
+                         experiment))
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     return 0
 
 

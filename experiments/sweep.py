@@ -151,6 +151,25 @@ def in_setting(row: dict, setting: ExperimentSetting = SETTINGS["ideal"]) -> boo
                  or row["plant_quorum"] == str(setting.plant_quorum)))
 
 
+def setting_rows(csv_path: Path, setting: ExperimentSetting) -> list[dict]:
+    """The rows of ``csv_path`` searched in ``setting`` (``in_setting``). A one-line
+    ValueError when the file has rows but none of this setting (a table of nothing would
+    overwrite the file's own), or, where the setting leaves K to the machine, rows of several
+    K (they would count a seed twice)."""
+    rows = records.read(csv_path)
+    mine = [r for r in rows if in_setting(r, setting)]
+    if rows and not mine:
+        have = sorted({f"{r['plant']} plant, K = {r['plants']}, {r['kinematics']} envelope, "
+                       f"{r['networks']} networks" for r in rows})
+        raise ValueError(f"{csv_path} has no rows of the {setting.describe()}; it has: "
+                         f"{'; '.join(have)} (say --setting ideal, or the options)")
+    ks = {(r["plants"], r["plant_quorum"]) for r in mine}
+    if len(ks) > 1:
+        raise ValueError(f"{csv_path} holds rows of several K ({plants_of(mine)}) for the "
+                         f"{setting.name} setting; choose one with --plants K")
+    return mine
+
+
 def plants_of(rows: list[dict]) -> str:
     """The K (quorum) values of ``rows``, for table footers: "K = 16 (quorum 12)"."""
     ks = sorted({(int(r["plants"]), int(r["plant_quorum"])) for r in rows})
@@ -408,6 +427,10 @@ def experiment_of(args) -> ExperimentSetting:
             e = dataclasses.replace(e, plant_quorum=None)
     plant_lib.check_kind(e.plant)
     KinematicLimits.named(e.kinematics)
+    from mjxplan import networks as networks_lib
+    if e.networks not in networks_lib.NETWORK_SETS and not Path(e.networks).is_dir():
+        raise ValueError(f"--networks {e.networks}: not a shipped set "
+                         f"({', '.join(networks_lib.NETWORK_SETS)}) nor a directory")
     if e.plants is not None:
         verify_lib.check_plants(e.plant, e.plants, e.plant_quorum)
     elif e.plant_quorum is not None:

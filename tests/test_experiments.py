@@ -86,6 +86,26 @@ def test_settings_keep_their_rows_apart(tmp_path):
     assert "realistic setting: nominal plant" in text and "K = 16 (quorum 12)" in text
 
 
+def test_tables_refuse_a_setting_the_csv_lacks_and_mixed_k(tmp_path, capsys):
+    """--plot-only on the committed ideal results without --setting ideal is a one-line error
+    (not empty tables over the committed ones); so are rows of two K under a setting that
+    leaves K to the machine."""
+    path = tmp_path / "stone_size_sweep.csv"
+    _rows(path, sweep.Cell("jump", 0.5, "dyn"), [(0, True, 1, 1.0, "0.2")])
+    assert stone_size_sweep.main(["--plot-only", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no rows of the realistic setting" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "stone_size_sweep.md").exists()
+    for k in (1, 16):
+        e = sweep.dataclasses.replace(sweep.SETTINGS["realistic"], plants=k).resolved("gpu")
+        _rows(path, sweep.Cell("jump", 0.5, "dyn", experiment=e), [(0, True, 1, 1.0, "0.2")])
+    with pytest.raises(ValueError, match="several K"):
+        stone_size_sweep.report(path, {0}, tmp_path, experiment=sweep.SETTINGS["realistic"])
+    k16 = sweep.dataclasses.replace(sweep.SETTINGS["realistic"], plants=16, plant_quorum=12)
+    assert "| jump | dyn | 7.0 | 1 | 100 |" in stone_size_sweep.report(path, {0}, tmp_path,
+                                                                      experiment=k16)
+
+
 def test_setting_options():
     p = stone_size_sweep.parser()
     e = sweep.experiment_of(p.parse_args([]))
@@ -170,12 +190,16 @@ def test_robustness_joins_the_sweep_table(tmp_path):
     rows = records.read(path)
     for r, value in zip(rows[:2], (0.5, 1.0)):
         records.append_row(robustness.robustness_path(path), robustness.FIELDS,
-                           [*records.key_of(r), 64, int(64 * value), value, "cpu", ""])
+                           [*records.key_of(r), 64, 1, int(64 * value), value, "cpu", ""])
     measured = robustness.read(path)
     assert robustness.mean_robustness(rows, measured) == 0.75
     assert math.isnan(robustness.mean_robustness(rows[2:], measured))
     text = stone_size_sweep.report(path, {0, 1, 2}, tmp_path)
     assert "| jump | dyn | 7.0 | 3 | 67 | 1.00 | 1.00 | 3 | 0.20 | 75 |" in text
+    assert "of 64 fresh randomized plants" in text
+    # another number of plants into the same file is refused, before any rollout
+    with pytest.raises(ValueError, match="measured on 64 plants from seed 1"):
+        robustness.measure(path, plants=8)
 
 
 @pytest.mark.slow
