@@ -23,7 +23,10 @@ Robust verification (``verification_plants``, ``robust``): a candidate is rolled
 in the same batched call, the nominal plant (or the ideal one, K = 1 only) and K - 1 samples of
 ``plant.PlantRanges``, and passes when at least ``quorum`` of them succeed (default
 ``default_quorum``: three quarters of K, rounded up); a candidate then stands for a plan that
-works on most robots the controller does not know exactly. Why not all K: the randomized
+works on most robots the controller does not know exactly. The planner also requires the
+first plant (``require_first``; not when it is a randomized sample itself): with the quorum
+alone, 4 of the 82 plans found at K = 8, quorum 6 (jump, 7 cm, paper envelope, seeds 0-99)
+failed on the nominal plant, the one a plan's record reports, with contact errors of 9-19 cm. Why not all K: the randomized
 plants reach a 0.9 kg payload with foot friction 0.55, and on the CPU (jump, 7 cm stones,
 paper envelope, seeds 0-3) no search found a plan that passed all 8 plants within 8
 candidates, and of the 17 plans found on the nominal plant alone (seeds 0-19) one passed all 8
@@ -234,15 +237,18 @@ def verification_plants(robot: Robot, k: int, first: str = "nominal", seed: int 
     return many, jax.random.split(key_noise, k)
 
 
-def robust(v: Verification, k: int, quorum: int | None = None) -> Verification:
+def robust(v: Verification, k: int, quorum: int | None = None,
+           require_first: bool = False) -> Verification:
     """Candidates' verdicts over their plants: ``v`` [C * k] holds candidate c's run on plant
     j at ``c * k + j``; the result [C] passes where at least ``quorum`` (default
-    ``default_quorum(k)``) plants succeed, with ``plant_success`` the fraction that did and every other field (records,
-    contact error) from the first plant's run."""
+    ``default_quorum(k)``) plants succeed, and with ``require_first`` the first plant among
+    them; ``plant_success`` the fraction that did and every other field (records, contact
+    error) from the first plant's run."""
     quorum = default_quorum(k) if quorum is None else quorum
     ok = v.success.reshape(-1, k)
     first = jax.tree.map(lambda x: x.reshape((-1, k) + x.shape[1:])[:, 0], v)
-    return first.replace(success=ok.sum(-1) >= quorum,
+    passed = ok.sum(-1) >= quorum
+    return first.replace(success=passed & ok[:, 0] if require_first else passed,
                          plant_success=ok.astype(jnp.float32).mean(-1))
 
 
@@ -287,13 +293,15 @@ def make_verify_fn(robot: Robot, config: VerifyConfig,
 
 def make_robust_verify_fn(robot: Robot, config: VerifyConfig, k: int, quorum: int | None = None,
                           residual_fn: rollout_lib.ResidualFn | None = None,
-                          batched_terrain: bool = False) -> VerifyFn:
+                          batched_terrain: bool = False,
+                          require_first: bool = False) -> VerifyFn:
     """The jitted robust verification of candidates on ``k`` plants each (``robust``).
 
     Returns:
       ``fn(params, terrain(s), plans [C, T, 4, 3], num_transitions, plants [k], keys [k])``
       -> ``Verification`` [C]: every candidate rolled out on every plant (one batch of
-      C * k), passing where ``quorum`` (default ``default_quorum(k)``) succeed. ``plants``, ``keys``: e.g.
+      C * k), passing where ``quorum`` (default ``default_quorum(k)``) succeed, the first
+      plant among them with ``require_first``. ``plants``, ``keys``: e.g.
       ``verification_plants``.
     """
     fn = make_verify_fn(robot, config, residual_fn, batched_terrain, batched_plant=True)
@@ -304,7 +312,7 @@ def make_robust_verify_fn(robot: Robot, config: VerifyConfig, k: int, quorum: in
         rep = lambda x: jnp.repeat(x, k, axis=0)
         t = jax.tree.map(rep, terrain) if batched_terrain else terrain
         v = fn(params, t, rep(plans), num_transitions, jax.tree.map(tile, plants), tile(keys))
-        return robust(v, k, quorum)
+        return robust(v, k, quorum, require_first)
 
     return jax.jit(robust_fn)
 

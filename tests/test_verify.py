@@ -106,6 +106,9 @@ def test_robust_verdict_and_quorum():
     np.testing.assert_array_equal(all3.success, [True, False, False])
     np.testing.assert_array_equal(two.success, [True, False, False])
     np.testing.assert_array_equal(verify_lib.robust(v, 3, quorum=1).success, [True, True, False])
+    # the first plant required: candidate 1 passed only on its third plant
+    np.testing.assert_array_equal(verify_lib.robust(v, 3, quorum=1, require_first=True).success,
+                                  [True, False, False])
     np.testing.assert_allclose(all3.plant_success, [1, 1 / 3, 0])
     np.testing.assert_array_equal(all3.contact_error, [0, 3, 6])        # the first plant's
 

@@ -73,9 +73,11 @@ class Planner:
         num_transitions)`` -> ``Verification`` [B]."""
         cfg = self.config
         batched = num_envs is not None
+        # the plant named (nominal) must be among the successes: the plan's record is its run
         fn = verify_lib.make_robust_verify_fn(self.robot, self.verify_config, cfg.plants,
                                               cfg.quorum, self.residual_fn,
-                                              batched_terrain=batched)
+                                              batched_terrain=batched,
+                                              require_first=cfg.plant != "randomized")
         b = cfg.max_candidates * (num_envs or 1)
         plants, keys = verify_lib.verification_plants(self.robot, cfg.plants, cfg.plant,
                                                       cfg.plant_seed)
