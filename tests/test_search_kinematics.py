@@ -172,6 +172,32 @@ def test_paper_depth_matches_the_breadth_first_search(robot):
     assert depths == [None, 2, 2, None, 2, 2, None, None, None], depths
 
 
+def test_goal_distance_matches_the_breadth_first_search_from_each_state(robot):
+    """``GoalDistance`` (backwards from the goal, all states at once) against the forward BFS
+    from each state one and two transitions from the start, and the goal's own."""
+    rng = np.random.default_rng(1)
+    grid = [[c * 0.18, (r - 1) * 0.25, rng.uniform(-0.03, 0.03)] for r in range(3)
+            for c in range(4)]
+    start, goal = (9, 1, 8, 0), (11, 3, 10, 2)
+    t = _paper_terrain(grid, start, goal, None)
+    graph = kinematics.KinematicGraph(robot, t, kinematics.KinematicLimits.paper())
+    table = graph.goal_distance(goal, 3)
+    assert graph.goal_distance(goal, 3) is table
+    first = graph.successors(start)
+    second = graph.successors(tuple(int(i) for i in first[len(first) // 2]))
+    picks = [first[k] for k in rng.choice(len(first), 6, replace=False)]
+    picks += [second[k] for k in rng.choice(len(second), 6, replace=False)]
+    states = sorted({start, goal} | {tuple(int(i) for i in s) for s in picks})
+    got = table(np.asarray(states))
+    want = [kinematics.kinematic_depth(graph.successors, s, goal, 3) for s in states]
+    assert [int(g) for g in got] == [4 if w is None else w for w in want]
+    assert 0 in got and len(set(got.tolist())) >= 3          # the goal, nearer and farther states
+    absent = np.array([[0, 1, 2, 7]])
+    t2 = _paper_terrain(grid, start, goal, [True] * 7 + [False] + [True] * 4)
+    g2 = kinematics.KinematicGraph(robot, t2, kinematics.KinematicLimits.paper())
+    assert g2.goal_distance(goal, 3)(absent)[0] == 4            # a stone that is not there
+
+
 def test_envelopes_by_name_and_one_line_errors(capsys):
     from mjxplan.search import SearchConfig
     from mjxplan.search.__main__ import main

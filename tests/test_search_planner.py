@@ -49,6 +49,23 @@ def test_verification_budget_ends_the_search(planner):
     assert r.iterations < KIN.max_iterations
 
 
+def test_reach_pruning_keeps_the_successors_that_can_still_reach_the_goal(planner):
+    """Paper envelope, plans of up to 2 transitions: with reach pruning the root keeps only the
+    successors one transition from the goal (the same plan, a smaller tree); on a terrain
+    whose goal is out of reach the root has none and the search ends at once."""
+    near, far = (terrain_lib.from_json(one_step_terrain(f)) for f in (0.0, 1.0))
+    runs = {prune: planner.search(near, SearchConfig(method="kin", kinematics="paper",
+                                                     max_iterations=200,
+                                                     reach_pruning=prune))
+            for prune in (True, False)}
+    for r in runs.values():
+        assert r.success, r
+        np.testing.assert_array_equal(r.plan, [GOAL])
+    assert 1 < runs[True].tree_size < runs[False].tree_size
+    r = planner.search(far, SearchConfig(method="kin", kinematics="paper", max_iterations=200))
+    assert not r.success and r.iterations <= 2 and r.tree_size == 1
+
+
 def _check_lock_step(planner, sizes):
     near, far = (terrain_lib.from_json(one_step_terrain(f)) for f in (0.0, 1.0))
     for size in sizes:

@@ -94,6 +94,11 @@ class SearchConfig:
       iterations_per_round: iterations between batched verification calls.
       kinematics: the kinematic envelope (``KinematicLimits``), or its name (paper or
         compact: ``KinematicLimits.named``).
+      reach_pruning: also prune successors from which the goal is out of kinematic reach
+        within the plan's remaining transitions (``PlannerConfig.max_transitions`` less the
+        depth; ``kinematics.GoalDistance``, the paper envelope only; not in the paper). It
+        removes only successors no candidate can pass through, and keeps the greedy
+        simulation out of dead ends around missing stones (see mjxplan.search.tree).
     """
 
     method: str = "dyn"
@@ -106,6 +111,7 @@ class SearchConfig:
     t_feasible: float | None = None
     iterations_per_round: int = 16
     kinematics: KinematicLimits = KinematicLimits()
+    reach_pruning: bool = True
 
     def __post_init__(self):
         check_method(self.method)

@@ -11,7 +11,9 @@ those the rules of ``kinematic_mask`` reject. Two envelopes, by name (``Kinemati
   legs may not cross (a segment test), and nothing else: two feet may share a stone.
 
 ``kinematic_depth`` checks by breadth-first search that the goal can be reached at all (for the
-paper envelope over all states at once: ``paper_depth``).
+paper envelope over all states at once: ``paper_depth``). ``GoalDistance`` gives, for the paper
+envelope, every state's fewest transitions to the goal, which reach pruning
+(``SearchConfig.reach_pruning``) compares with the transitions a plan has left.
 
 Shape legend: ``S`` stones, ``M`` successors, ``T`` transitions, ``4`` feet.
 """
@@ -201,15 +203,10 @@ MAX_DENSE_STONES = 48
 
 def paper_depth(centers: np.ndarray, present: np.ndarray, start: tuple, goal: tuple,
                 max_step: float, max_depth: int) -> int | None:
-    """``kinematic_depth`` under the paper envelope, over all states at once.
-
-    The paper's only rule that couples a state to its successor is each foot's reach, so the
-    states one transition from a set F of states are the product of the feet's reach
-    relations applied to F (four tensor contractions of the [n]^4 indicator of F with the
-    [n, n] reach matrix of the n present stones), less the crossing states. The same depths as
-    the breadth-first search over ``successors`` (checked in the tests), which took 33-330 s a
-    terrain here (seeds 0-3 at ratio 0.50: 9 000-62 000 states of about 900 successors each);
-    this takes about a second.
+    """``kinematic_depth`` under the paper envelope, over all states at once
+    (``GoalDistance``): the same depths as the breadth-first search over ``successors``
+    (checked in the tests), which took 33-330 s a terrain here (seeds 0-3 at ratio 0.50: 9 000-
+    62 000 states of about 900 successors each); this takes about a second.
 
     Args:
       centers: [S, 3] stone centres; present: [S] bool.
@@ -220,34 +217,67 @@ def paper_depth(centers: np.ndarray, present: np.ndarray, start: tuple, goal: tu
     """
     if start == goal:
         return 0
-    idx = np.flatnonzero(present)
-    n = len(idx)
-    where = np.full(len(present), -1)
-    where[idx] = np.arange(n)
-    s, g = tuple(where[list(start)]), tuple(where[list(goal)])
-    if min(s) < 0 or min(g) < 0:
-        return None
-    c = np.asarray(centers)[idx]
-    reach = paper_reach(c, max_step).astype(np.float32)
-    xy = c[:, :2]
-    valid = np.empty((n,) * 4, bool)
-    for i in range(n):                              # FL on stone i; FR, RL, RR broadcast
-        valid[i] = ~legs_cross(xy[i], xy[:, None, None], xy[None, :, None], xy[None, None, :])
-    seen = np.zeros((n,) * 4, bool)
-    seen[s] = True
-    frontier = seen.astype(np.float32)
-    for depth in range(1, max_depth + 1):
-        nxt = frontier
-        for _ in range(4):          # contracts the leading (foot) axis, appends its successor
-            nxt = np.tensordot(nxt, reach, axes=([0], [0]))
-        nxt = (nxt > 0) & valid & ~seen
-        if nxt[g]:
-            return depth
-        if not nxt.any():
-            return None
-        seen |= nxt
-        frontier = nxt.astype(np.float32)
-    return None
+    depth = int(GoalDistance(centers, present, goal, max_step, max_depth)(np.asarray([start]))[0])
+    return depth if depth <= max_depth else None
+
+
+class GoalDistance:
+    """The fewest transitions from every state to one goal under the paper envelope, within
+    ``max_depth`` (a breadth-first search backwards from the goal over all states at once).
+
+    The paper's only rule that couples a state to its successor is each foot's reach, which is
+    symmetric, so the states one transition before a set F of states are the product of the
+    feet's reach relations applied to F (four tensor contractions of the [n]^4 indicator of F
+    with the [n, n] reach matrix of the n present stones). A state is entered only when its
+    legs do not cross, so only such states pass the search on; the others (a start, say) still
+    get their distance.
+
+    Args:
+      centers: [S, 3] stone centres; present: [S] bool; goal: the goal stones.
+    """
+
+    def __init__(self, centers: np.ndarray, present: np.ndarray, goal: tuple,
+                 max_step: float, max_depth: int):
+        self.max_depth = max_depth
+        idx = np.flatnonzero(present)
+        n = len(idx)
+        self._where = np.full(len(present), -1)
+        self._where[idx] = np.arange(n)
+        #: [n]^4 transitions to the goal; max_depth + 1 where it is farther or out of reach
+        self.table = np.full((n,) * 4, max_depth + 1, np.uint8)
+        g = tuple(self._where[list(goal)])
+        if min(g) < 0:
+            return
+        c = np.asarray(centers)[idx]
+        reach = paper_reach(c, max_step).astype(np.float32)
+        xy = c[:, :2]
+        valid = np.empty((n,) * 4, bool)
+        for i in range(n):                          # FL on stone i; FR, RL, RR broadcast
+            valid[i] = ~legs_cross(xy[i], xy[:, None, None], xy[None, :, None],
+                                   xy[None, None, :])
+        seen = np.zeros((n,) * 4, bool)
+        seen[g] = True
+        self.table[g] = 0
+        frontier = (seen & valid).astype(np.float32)
+        for depth in range(1, max_depth + 1):
+            if not frontier.any():
+                break
+            before = frontier
+            for _ in range(4):      # contracts the leading (foot) axis, appends its neighbour
+                before = np.tensordot(before, reach, axes=([0], [0]))
+            before = (before > 0) & ~seen
+            self.table[before] = depth
+            seen |= before
+            frontier = (before & valid).astype(np.float32)
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        """[M] transitions from states [M, 4] (stone indices) to the goal; ``max_depth`` + 1
+        where farther or out of reach (a state on an absent stone too)."""
+        w = self._where[np.asarray(states)]
+        out = np.full(len(w), self.max_depth + 1, np.uint8)
+        ok = np.all(w >= 0, axis=-1)
+        out[ok] = self.table[tuple(w[ok].T)]
+        return out
 
 
 def kinematic_mask(centers: np.ndarray, current: np.ndarray, successors: np.ndarray,
@@ -345,6 +375,7 @@ class KinematicGraph:
         self.dense = (limits.kinematics == "paper"
                       and int(self.present.sum()) <= MAX_DENSE_STONES)
         self._cache: dict[tuple, np.ndarray] = {}
+        self._distances: dict[tuple, GoalDistance] = {}
 
     def successors(self, stones: tuple) -> np.ndarray:
         """[M, 4] kinematically feasible successors of the state ``stones``."""
@@ -353,11 +384,24 @@ class KinematicGraph:
                                              self.nominal_xy, self.limits)
         return self._cache[stones]
 
+    def goal_distance(self, goal: tuple, max_depth: int) -> GoalDistance | None:
+        """The ``GoalDistance`` table to ``goal`` (computed once), or None where the graph is
+        not dense (the compact envelope, or a terrain too large)."""
+        if not self.dense:
+            return None
+        key = (goal, max_depth)
+        if key not in self._distances:
+            self._distances[key] = GoalDistance(self.centers, self.present, goal,
+                                                self.limits.max_step, max_depth)
+        return self._distances[key]
+
     def depth(self, start: tuple, goal: tuple, max_depth: int) -> int | None:
         """``kinematic_depth`` from ``start`` to ``goal`` on this graph."""
         if self.dense:
-            return paper_depth(self.centers, self.present, start, goal, self.limits.max_step,
-                               max_depth)
+            if start == goal:
+                return 0
+            depth = int(self.goal_distance(goal, max_depth)(np.asarray([start]))[0])
+            return depth if depth <= max_depth else None
         return kinematic_depth(self.successors, start, goal, max_depth)
 
 

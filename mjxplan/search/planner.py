@@ -183,11 +183,16 @@ class Planner:
             raise ValueError("this search config needs learned scoring: compile the planner "
                              "with it first (Planner.compile(terrain, [config]))")
         scorer = self._scorer if config.scores else None
+        budget = self.config.max_transitions
+        to_goal = graph.goal_distance(goal, budget) if config.reach_pruning else None
 
         def evaluate(node: tree.Node) -> tree.Expansion:
-            """Kinematic successors, learned pruning (dyn) and heuristics, best first: the
-            goal state, then by decreasing h (selection and simulation take the first)."""
+            """Kinematic successors (those within reach of the goal in the transitions left,
+            with reach pruning), learned pruning (dyn) and heuristics, best first: the goal
+            state, then by decreasing h (selection and simulation take the first)."""
             succ = graph.successors(node.stones)
+            if to_goal is not None and len(succ):
+                succ = succ[to_goal(succ) <= budget - node.depth - 1]
             if len(succ) == 0:
                 return tree.Expansion(succ, np.zeros(0))
             h = scoring.h_goal(centers, succ, goal_idx, d_max)
@@ -209,7 +214,7 @@ class Planner:
             return tree.Expansion(succ, h, scored)
 
         def reachable() -> bool:
-            return graph.depth(start, goal, self.config.max_transitions) is not None
+            return graph.depth(start, goal, budget) is not None
 
         state, pos, yaw = self.start_state(terrain)
         root = tree.Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)

@@ -58,6 +58,7 @@ class Node:
       state: [22] predicted robot state (own heading frame); pos: [3] base position (world);
         yaw: heading (rad). Without learned scoring, the parent's.
       dead: no live successor below (selection skips it).
+      depth: transitions from the root.
     """
 
     stones: tuple
@@ -70,6 +71,7 @@ class Node:
     pos: Any = None
     yaw: float = 0.0
     dead: bool = False
+    depth: int = 0
 
 
 @dataclasses.dataclass
@@ -166,7 +168,7 @@ def child(expansion: Expansion, k: int, parent: Node, parent_index: int) -> Node
     """Successor ``k`` of ``expansion`` as a node under ``parent`` (``parent_index`` -1 for a
     simulation node outside the tree)."""
     stones, h, yaw = expansion.row(k)
-    node = Node(stones=tuple(stones), parent=parent_index, h=h)
+    node = Node(stones=tuple(stones), parent=parent_index, h=h, depth=parent.depth + 1)
     if expansion.predicted is not None:
         node.state = expansion.predicted["next_state"][k]
         node.pos = expansion.predicted["next_pos"][k]
