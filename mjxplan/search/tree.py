@@ -21,6 +21,13 @@ searches in one batched call (``Planner.search_many``). Candidates are gathered 
 ``iterations_per_round`` iterations (or until ``max_candidates`` are pending); a failed plan
 backs up -h*, the first verified plan ends the search.
 
+Reach pruning (``SearchConfig.reach_pruning``, the paper envelope; not in the paper): the
+Planner's expansion keeps only successors from which the goal is at most the plan's remaining
+transitions away (``Node.depth`` counts those used). Without it, on seeds whose goal needs 6 or
+more of the 8 transitions, the greedy simulation kept walking into dead ends around missing
+stones and no such seed was solved (jump, ratio 0.50, K = 8 quorum 6, seeds 0-99: 82 / 100);
+with it, 84 / 100, no seed lost, the 16 failures ending in half the time (README, Results).
+
 When the first ``iterations_per_round`` iterations gave no candidate, a reachability check
 (``kinematic_depth``) asks whether the goal can be reached at all; when it cannot, the search
 ends there without a plan. (Run first, it cost 0.77 s of a 1-3 s search on the 2-core CPU,
