@@ -17,14 +17,13 @@ Example::
 
 from mjxplan.search.config import METHODS, PlannerConfig, SearchConfig, check_method
 from mjxplan.search.kinematics import (GoalDistance, KinematicGraph, KinematicLimits,
-                                       kinematic_depth,
-                                       kinematic_mask, neighbour_table, pad_plan,
+                                       kinematic_depth, kinematic_mask, neighbour_table, pad_plan,
                                        straight_leg_reach, successors)
 from mjxplan.search.planner import Planner
 from mjxplan.search.scoring import h_accuracy, h_goal, h_safety, score_successors
 from mjxplan.search.tree import Node, SearchResult, VerifyRequest
 
-__all__ = ["METHODS", "GoalDistance", "KinematicGraph", "KinematicLimits", "Node", "Planner", "PlannerConfig",
-           "SearchConfig", "SearchResult", "VerifyRequest", "check_method", "h_accuracy",
+__all__ = ["METHODS", "GoalDistance", "KinematicGraph", "KinematicLimits", "Node", "Planner",
+           "PlannerConfig", "SearchConfig", "SearchResult", "VerifyRequest", "check_method", "h_accuracy",
            "h_goal", "h_safety", "kinematic_depth", "kinematic_mask", "neighbour_table",
            "pad_plan", "score_successors", "straight_leg_reach", "successors"]

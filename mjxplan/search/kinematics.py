@@ -215,10 +215,7 @@ def paper_depth(centers: np.ndarray, present: np.ndarray, start: tuple, goal: tu
       The fewest transitions, or None when the goal is not reachable within ``max_depth``
       (or a start or goal stone is absent).
     """
-    if start == goal:
-        return 0
-    depth = int(GoalDistance(centers, present, goal, max_step, max_depth)(np.asarray([start]))[0])
-    return depth if depth <= max_depth else None
+    return GoalDistance(centers, present, goal, max_step, max_depth).depth(start)
 
 
 class GoalDistance:
@@ -278,6 +275,11 @@ class GoalDistance:
         ok = np.all(w >= 0, axis=-1)
         out[ok] = self.table[tuple(w[ok].T)]
         return out
+
+    def depth(self, start: tuple) -> int | None:
+        """Transitions from ``start`` to the goal, None beyond ``max_depth`` (``kinematic_depth``)."""
+        d = int(self(np.asarray([start]))[0])
+        return d if d <= self.max_depth else None
 
 
 def kinematic_mask(centers: np.ndarray, current: np.ndarray, successors: np.ndarray,
@@ -398,10 +400,7 @@ class KinematicGraph:
     def depth(self, start: tuple, goal: tuple, max_depth: int) -> int | None:
         """``kinematic_depth`` from ``start`` to ``goal`` on this graph."""
         if self.dense:
-            if start == goal:
-                return 0
-            depth = int(self.goal_distance(goal, max_depth)(np.asarray([start]))[0])
-            return depth if depth <= max_depth else None
+            return self.goal_distance(goal, max_depth).depth(start)
         return kinematic_depth(self.successors, start, goal, max_depth)
 
 
