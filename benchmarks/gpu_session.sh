@@ -27,7 +27,9 @@
 #           flat-ground set and a level-field set (--height 0), both on randomized plants (each
 #           environment its own sample), the classifier trained on the first, the predictor on
 #           their union (jump) or the level field alone (trot), as shipped before
-#           (results.tar.gz: rck/GAIT/...)
+#           (results.tar.gz: rck/GAIT/...); the gaits run side by side
+#   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
+#           copy), so that robust_search after it in the same call searches with them
 #   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT),
 #           resumed from experiments/results/ppo (results.tar.gz: ppo/)
 #   throughput_plants  issue 19's throughput row alone (jump, batch 8192, randomized and ideal)
@@ -45,10 +47,11 @@ if [ "${EXP_SETTING:-ideal}" = realistic ]; then EXP_DIR=experiments/results/rea
 else EXP_DIR=experiments/results/gpu; fi
 EXP_ARGS="--setting ${EXP_SETTING:-ideal} $EXP_ARGS"
 cp $EXP_DIR/*.csv $R/exp/ 2>/dev/null
-# written aside and moved, so a call stopped mid-pack still returns the last whole archive
-pack() { tar czf $OUT/.results.tmp -C $R . && mv $OUT/.results.tmp $OUT/results.tar.gz; }
+# written aside (one name per process: phases pack from parallel chains) and moved, so a call stopped mid-pack still returns the last whole archive
+pack() { tar czf $OUT/.results.$BASHPID -C $R . && mv $OUT/.results.$BASHPID $OUT/results.tar.gz; }
 # seconds left before DEADLINE (default 570 s after the start: the device call's limit is 600)
-left() { echo $(( ${DEADLINE:-570} - SECONDS )); }
+# (at least 1: timeout 0 would mean no limit)
+left() { local l=$(( ${DEADLINE:-570} - SECONDS )); echo $(( l > 1 ? l : 1 )); }
 nvidia-smi -L | tee $R/gpu.txt
 for phase in "$@"; do
 case "$phase" in
@@ -130,7 +133,9 @@ plants)
   timeout ${REF_S:-150} python3 -m benchmarks.terrain --sections reference --plants nominal,randomized \
     > $R/reference.txt 2>&1; pack ;;
 robust_data)
-  for g in ${GAITS:-jump trot}; do
+  # one chain per gait, the gaits side by side on the card (their compilations overlap)
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  for g in ${GAITS:-jump trot}; do (
     # (the trot on randomized plants takes the jump's plan ranges: collect.REALISTIC_PLANS)
     timeout $(left) python3 -m benchmarks.collect --gait $g --transitions ${RD_N:-143000} \
       --num-envs ${RD_ENVS:-16384} --plan-length 9 --seed 0 --plant randomized --out /tmp/rdata/$g \
@@ -149,8 +154,23 @@ robust_data)
     timeout $(left) python3 -m mjxplan.train --data $pdata --out $R/rpck/$g \
       --networks predictor > $R/rptrain_$g.txt 2>$R/rptrain_log_$g.txt
     pack
-  done ;;
+  ) & done
+  wait; pack ;;
+install_robust)
+  # robust_data's networks in place of the shipped ones, for the phases after it in this call
+  for g in ${GAITS:-jump trot}; do
+    if [ -f $R/rck/$g/metrics.json ]; then
+      rm -rf assets/checkpoints/$g/classifier; cp -r $R/rck/$g/classifier assets/checkpoints/$g/
+      cp $R/rck/$g/metrics.json assets/checkpoints/$g/metrics.json; fi
+    if [ -f $R/rpck/$g/metrics.json ]; then
+      rm -rf assets/checkpoints/$g/predictor; cp -r $R/rpck/$g/predictor assets/checkpoints/$g/
+      cp $R/rpck/$g/metrics.json assets/checkpoints/$g/predictor_metrics.json; fi
+  done
+  ls -la assets/checkpoints/* | tee $R/installed.txt ;;
 robust_search)
+  # RS_RESUME: a folder of the working tree holding an earlier call's rs/ (VARIANT/results.csv),
+  # whose finished seeds are kept and not searched again
+  [ -n "$RS_RESUME" ] && mkdir -p $R/rs && cp -r $RS_RESUME/. $R/rs/
   B="python3 -m benchmarks.search --out $R/rs"
   for g in ${RS_GAITS:-jump}; do
     for m in dyn kin; do
