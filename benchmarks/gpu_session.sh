@@ -37,9 +37,10 @@
 #           ideal, nominal and randomized plants; throughput, jump, batch 8192, randomized and
 #           ideal plants; straight reference plans on stones, 400 seeds, nominal and randomized
 #   robust_search  issue 20's search figures: paper envelope, ratio 0.50, nominal plant,
-#           alpha 0.2, beta 0.4, adjustment, K = RS_K plants (default 16q12: 16 plants, 12 must pass): seeds
-#           0-99 in one process, dyn then kin (RS_GAITS, default jump), then seeds 0-9 one at a
-#           time (per-environment wall time); results.tar.gz: rs/VARIANT/results.csv
+#           alpha 0.2, beta 0.4, adjustment, K = RS_K plants (default 16q12: 16 plants, 12 must
+#           pass), per gait of RS_GAITS (default jump): seeds 0-99 in one process with dyn, seeds
+#           0-9 one at a time (per-environment wall time), seeds 0-99 with kin (RS_STEPS);
+#           results.tar.gz: rs/VARIANT/results.csv, rs1/VARIANT/results.csv
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
@@ -168,20 +169,23 @@ install_robust)
   done
   ls -la assets/checkpoints/* | tee $R/installed.txt ;;
 robust_search)
-  # RS_RESUME: a folder of the working tree holding an earlier call's rs/ (VARIANT/results.csv),
-  # whose finished seeds are kept and not searched again
-  [ -n "$RS_RESUME" ] && mkdir -p $R/rs && cp -r $RS_RESUME/. $R/rs/
-  B="python3 -m benchmarks.search --out $R/rs"
+  # RS_STEPS (default dyn single kin): seeds 0-99 with dyn, seeds 0-9 one at a time (dyn), seeds
+  # 0-99 with kin. RS_RESUME: an earlier call's unpacked results.tar.gz in the working tree,
+  # whose rs/ and rs1/ rows are kept and not searched again
+  for d in rs rs1; do [ -n "$RS_RESUME" ] && [ -d $RS_RESUME/$d ] && mkdir -p $R/$d && cp -r $RS_RESUME/$d/. $R/$d/; done
   for g in ${RS_GAITS:-jump}; do
-    for m in dyn kin; do
-      timeout $(left) $B --seeds 0-99 --variants $g:0.5:$m:adjust:0.2:0.4:paper:${RS_K:-16q12} \
-        > $R/rsearch_${g}_$m.txt 2>&1
+    for step in ${RS_STEPS:-dyn single kin}; do
+      v=$g:0.5:${step/single/dyn}:adjust:0.2:0.4:paper:${RS_K:-16q12}
+      if [ $step = single ]; then
+        timeout $(left) python3 -m benchmarks.search --out $R/rs1 --seeds 0-9 --batch-envs 1 \
+          --variants $v > $R/rsearch_${g}_single.txt 2>&1
+      else
+        timeout $(left) python3 -m benchmarks.search --out $R/rs --seeds 0-99 --variants $v \
+          > $R/rsearch_${g}_$step.txt 2>&1
+      fi
       pack
     done
-  done
-  timeout $(left) python3 -m benchmarks.search --out $R/rs1 --seeds 0-9 --batch-envs 1 \
-    --variants jump:0.5:dyn:adjust:0.2:0.4:paper:${RS_K:-16q12} > $R/rsearch_single.txt 2>&1
-  pack ;;
+  done ;;
 throughput_plants)
   timeout ${THR_S:-150} python3 -m benchmarks.controller --sections throughput --batch 8192 \
     --throughput-gaits jump --plants randomized,ideal > $R/throughput.txt 2>&1; pack ;;
