@@ -48,7 +48,8 @@ if [ "${EXP_SETTING:-ideal}" = realistic ]; then EXP_DIR=experiments/results/rea
 else EXP_DIR=experiments/results/gpu; fi
 EXP_ARGS="--setting ${EXP_SETTING:-ideal} $EXP_ARGS"
 cp $EXP_DIR/*.csv $R/exp/ 2>/dev/null
-# written aside (one name per process: phases pack from parallel chains) and moved, so a call stopped mid-pack still returns the last whole archive
+# written aside (one name per process: phases pack from parallel chains) and moved, so a
+# call stopped mid-pack still returns the last whole archive
 pack() { tar czf $OUT/.results.$BASHPID -C $R . && mv $OUT/.results.$BASHPID $OUT/results.tar.gz; }
 # seconds left before DEADLINE (default 570 s after the start: the device call's limit is 600)
 # (at least 1: timeout 0 would mean no limit)
@@ -159,13 +160,12 @@ robust_data)
   wait; pack ;;
 install_robust)
   # robust_data's networks in place of the shipped ones, for the phases after it in this call
+  # place TRAIN_OUT NETWORK METRICS_NAME: a finished train --out (its metrics.json written)
+  place() { [ -f $1/metrics.json ] || return 0; rm -rf $A/$2; cp -r $1/$2 $A/; cp $1/metrics.json $A/$3; }
   for g in ${GAITS:-jump trot}; do
-    if [ -f $R/rck/$g/metrics.json ]; then
-      rm -rf assets/checkpoints/$g/classifier; cp -r $R/rck/$g/classifier assets/checkpoints/$g/
-      cp $R/rck/$g/metrics.json assets/checkpoints/$g/metrics.json; fi
-    if [ -f $R/rpck/$g/metrics.json ]; then
-      rm -rf assets/checkpoints/$g/predictor; cp -r $R/rpck/$g/predictor assets/checkpoints/$g/
-      cp $R/rpck/$g/metrics.json assets/checkpoints/$g/predictor_metrics.json; fi
+    A=assets/checkpoints/$g
+    place $R/rck/$g classifier metrics.json
+    place $R/rpck/$g predictor predictor_metrics.json
   done
   ls -la assets/checkpoints/* | tee $R/installed.txt ;;
 robust_search)
