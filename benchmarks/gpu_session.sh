@@ -7,7 +7,8 @@
 #   predictor  level-field datasets (--height 0) and predictors trained on them (pck/GAIT)
 #   union   both datasets per gait again and predictors trained on their union (uck/GAIT)
 #   throughput  controller throughput (jump, batch 16384)
-#   verify  batched verification cost (64 plans vs 1)
+#   verify  batched verification cost (VERIFY_SIZES plans per call, default "1 64", on the plant
+#           kinds VERIFY_PLANTS, default ideal, e.g. ideal,nominal)
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
 #           deadline, resumed from the committed CSVs in experiments/results/gpu
 #           (results.tar.gz: exp/); EXP_ARGS adds options (say --max-rollouts 32)
@@ -26,7 +27,8 @@
 #   robust_data  issue 20's networks, per gait of GAITS (default jump trot): the paper-sized
 #           flat-ground set and a level-field set (--height 0), both on randomized plants (each
 #           environment its own sample), the classifier trained on the first, the predictor on
-#           their union (jump) or the level field alone (trot), as shipped before
+#           their union (jump) or the level field alone (trot), as shipped before; RD_PPLANT: the
+#           level-field set's plant (default randomized; nominal: a predictor of the plant verified on)
 #           (results.tar.gz: rck/GAIT/...); the gaits run side by side
 #   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
 #           copy), so that robust_search after it in the same call searches with them
@@ -40,6 +42,7 @@
 #           alpha 0.2, beta 0.4, adjustment, K = RS_K plants (default 16q12: 16 plants, 12 must
 #           pass), per gait of RS_GAITS (default jump): seeds 0-99 in one process with dyn, seeds
 #           0-9 one at a time (per-environment wall time), seeds 0-99 with kin (RS_STEPS);
+#           RS_ARGS: more benchmarks.search options (e.g. "--batch-envs 100 --max-candidates 1")
 #           results.tar.gz: rs/VARIANT/results.csv, rs1/VARIANT/results.csv
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
@@ -92,7 +95,8 @@ throughput)
   timeout ${THROUGHPUT_S:-200} python3 -m benchmarks.controller --sections throughput --throughput-transitions 10 \
     --batch 16384 --throughput-gaits jump > $R/throughput.txt 2>&1; pack ;;
 verify)
-  timeout ${VERIFY_S:-150} python3 -m benchmarks.terrain --sections verify > $R/verify.txt 2>&1; pack ;;
+  timeout ${VERIFY_S:-150} python3 -m benchmarks.terrain --sections verify \
+    --verify-sizes ${VERIFY_SIZES:-1 64} --verify-plants ${VERIFY_PLANTS:-ideal} > $R/verify.txt 2>&1; pack ;;
 sweep)
   timeout $(left) python3 -m experiments.stone_size_sweep --out $R/exp $EXP_ARGS > $R/sweep.txt 2>&1
   pack ;;
@@ -144,7 +148,7 @@ robust_data)
       > $R/rcollect_$g.txt 2>&1
     pack
     timeout $(left) python3 -m benchmarks.collect --gait $g --transitions ${RD_PN:-131072} \
-      --num-envs ${RD_ENVS:-16384} --plan-length 8 --seed 5 --height 0 --plant randomized \
+      --num-envs ${RD_ENVS:-16384} --plan-length 8 --seed 5 --height 0 --plant ${RD_PPLANT:-randomized} \
       --out /tmp/rpdata/$g \
       > $R/rpcollect_$g.txt 2>&1
     pack
@@ -178,10 +182,10 @@ robust_search)
       v=$g:0.5:${step/single/dyn}:adjust:0.2:0.4:paper:${RS_K:-16q12}
       if [ $step = single ]; then
         timeout $(left) python3 -m benchmarks.search --out $R/rs1 --seeds 0-9 --batch-envs 1 \
-          --variants $v > $R/rsearch_${g}_single.txt 2>&1
+          --variants $v $RS_ARGS > $R/rsearch_${g}_single.txt 2>&1
       else
         timeout $(left) python3 -m benchmarks.search --out $R/rs --seeds 0-99 --variants $v \
-          > $R/rsearch_${g}_$step.txt 2>&1
+          $RS_ARGS > $R/rsearch_${g}_$step.txt 2>&1
       fi
       pack
     done

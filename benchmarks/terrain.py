@@ -4,19 +4,22 @@
     python -m benchmarks.terrain                                   # everything, CPU-sized
     python -m benchmarks.terrain --sections physics --batches 64 512
     python -m benchmarks.terrain --sections verify                 # on a GPU: 1 vs 64 plans
+    python -m benchmarks.terrain --sections verify --verify-plants ideal,nominal,randomized
     python -m benchmarks.terrain --sections adjustment --plans docs/search/cpu_seeds0-49_*.csv
     python -m benchmarks.terrain --sections adjustment --plans straight --ratios 0.5
 
 Sections (each appends its table to BENCHMARKS.md):
 - physics: physics steps/s of a joint-PD stand on flat ground and on stones (each robot its own
   generated terrain, standing on the start stones), same batch and run; the ratio.
-- verify: wall time of one ``verify`` call for 1 plan and for 64 plans (straight plans, jump),
-  compile apart; the ratio.
+- verify: wall time of one ``verify`` call against its plans (``--verify-sizes``, default 1
+  and 64; straight plans, jump), compile apart, the ratio to the first size, on each plant
+  kind of ``--verify-plants`` (default ideal; each plan its own plant).
 - adjustment: the plans of search result CSVs (``--plans``, the search CLI's results.csv
   format), or with ``--plans straight`` the straight-ahead plans of ``--seeds`` per gait
   (``--gaits``) and ratio (``--ratios``), verified on their terrains without and with the
   learned target adjustment, same plans, one run, on ``--adjust-plant`` (default nominal):
-  success and contact error over each plan's own transitions.
+  success and contact error over each plan's own transitions, and over its first transition (from
+  the joint-PD hold at rest) and the others apart.
 - reference: per gait and stone ratio, the share of seeds (among ``--seeds``) with a
   straight-ahead plan (``terrain.straight_plan``) on which ``verify`` accepts it.
 """
@@ -93,28 +96,33 @@ def _plans_for(seeds, ratio):
     return jax.tree.map(lambda x: x[keep], terrains), np.stack(plans), np.asarray(seeds)[keep]
 
 
-def verify_cost(gait: str, sizes: list[int]) -> None:
+def verify_cost(gait: str, sizes: list[int], plants: list[str] = ("ideal",)) -> None:
+    """One verification call's wall time against its number of plans [n], on each plant kind
+    of ``plants`` (each plan its own plant: randomized plants are samples from key 7)."""
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     cfg = verify_lib.default_verify_config(gait)
-    fn = verify_lib.make_verify_fn(stones, cfg, batched_terrain=True)
+    fn = verify_lib.make_verify_fn(stones, cfg, batched_terrain=True, batched_plant=True)
     params = ctrl.default_params(stones)
     terrains, plans, seeds = _plans_for(np.arange(400), 0.7)
-    rows, base = [], None
-    for n in sizes:
-        idx = np.arange(n) % len(seeds)
-        t = jax.tree.map(lambda x: x[idx], terrains)
-        compile_s, run_s, v = common.timed(
-            lambda t, p: fn(params, t, p, np.int32(p.shape[1])).success, t,
-            jnp.asarray(plans[idx], jnp.float32), repeats=3)
-        base = base or run_s
-        rows.append([gait, n, f"{run_s:.2f}", f"{run_s / base:.2f}",
-                     f"{100 * np.mean(np.asarray(v)):.0f}", f"{compile_s:.0f}"])
-        print(rows[-1], flush=True)
+    rows = []
+    for kind in plants:
+        base = None
+        for n in sizes:
+            idx = np.arange(n) % len(seeds)
+            t = jax.tree.map(lambda x: x[idx], terrains)
+            compile_s, run_s, v = common.timed(
+                lambda t, p, pl: fn(params, t, p, np.int32(p.shape[1]), pl).success, t,
+                jnp.asarray(plans[idx], jnp.float32), _plants(stones, kind, n), repeats=3)
+            base = base or run_s
+            rows.append([gait, kind, n, f"{run_s:.2f}", f"{run_s / base:.2f}",
+                         f"{100 * np.mean(np.asarray(v)):.0f}", f"{compile_s:.0f}"])
+            print(rows[-1], flush=True)
     print(common.append("Batched verification cost (straight plans, ratio 0.70)",
-                        ["gait", "plans per call", "wall s", "x one plan", "accepted %",
-                         "compile s"], rows,
-                        notes=f"Each plan on its own terrain; {plans.shape[1]} transitions + "
-                              "settle period + 0.3 s hold; median of 3 calls."))
+                        ["gait", "plant", "plans per call", "wall s", "x one plan",
+                         "accepted %", "compile s"], rows,
+                        notes=f"Each plan on its own terrain and plant; {plans.shape[1]} "
+                              "transitions + settle period + 0.3 s hold; median of 3 calls; "
+                              "plants: mjxplan/plant.py (randomized: samples from key 7)."))
 
 
 PLANTS = plant_lib.KINDS
@@ -201,15 +209,21 @@ def adjustment(plan_sets, checkpoints: str | None, plant: str = "nominal") -> No
             v = jax.tree.map(np.asarray, verify_lib.verify(stones, terrains, feet, cfg,
                                                              residual_fn=fn, plant=plants,
                                                              keys=keys))
-            err = 100 * v.transitions.contact_error.mean(-1)[own]          # per transition
+            per = 100 * v.transitions.contact_error.mean(-1)               # [n, T]
+            err = per[own]                                                 # per transition
+            # the first transition starts from the joint-PD hold at rest, the others in stride
+            first, later = per[:, 0][own[:, 0]], per[:, 1:][own[:, 1:]]
             rows.append([gait, plant, f"{ratio:g}", name, n,
                          f"{100 * v.success.mean():.0f}",
                          f"{err.mean():.3f}", f"{np.median(err):.3f}",
-                         f"{np.percentile(err, 95):.3f}"])
+                         f"{np.percentile(err, 95):.3f}",
+                         f"{first.mean():.3f}" if first.size else "-",
+                         f"{later.mean():.3f}" if later.size else "-"])
             print(rows[-1], flush=True)
     print(common.append("Learned target adjustment on stepping stones (plans off vs on)",
                         ["gait", "plant", "ratio", "adjustment", "plans", "accepted %",
-                         "contact err mean cm", "median cm", "p95 cm"], rows,
+                         "contact err mean cm", "median cm", "p95 cm",
+                         "first transition mean cm", "later transitions mean cm"], rows,
                         notes="Plans: " + ", ".join(
                             s if s.startswith("straight") else "the found plans of " + s
                             for s in sources) + "; each "
@@ -225,6 +239,9 @@ def main(argv=None) -> None:
     p.add_argument("--batches", type=int, nargs="+", default=[64])
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--verify-sizes", type=int, nargs="+", default=[1, 64])
+    p.add_argument("--verify-plants", default="ideal",
+                   help="verify section: the plant kinds timed (default %(default)s; "
+                        f"of {', '.join(PLANTS)})")
     p.add_argument("--seeds", type=int, default=400)
     p.add_argument("--plants", default=",".join(PLANTS),
                    help="plants of the reference section (default %(default)s)")
@@ -255,16 +272,20 @@ def main(argv=None) -> None:
         except terrain_lib.TerrainError as e:
             p.error(str(e))
 
+    def plants_of(text, option):
+        plants = [k for k in text.split(",") if k]
+        if not plants or any(k not in PLANTS for k in plants):
+            p.error(f"{option} takes {', '.join(PLANTS)}; got {text!r}")
+        return plants
+
     sections = args.sections.split(",")
     if "physics" in sections:
         physics(args.batches, args.steps)
     if "verify" in sections:
-        verify_cost("jump", args.verify_sizes)
+        verify_cost("jump", args.verify_sizes, plants_of(args.verify_plants, "--verify-plants"))
     if "reference" in sections:
-        plants = [k for k in args.plants.split(",") if k]
-        if not plants or any(k not in PLANTS for k in plants):
-            p.error(f"--plants takes {', '.join(PLANTS)}; got {args.plants!r}")
-        reference(args.seeds, plants, gaits_of(args.gaits), ratios_of(args.ratios))
+        reference(args.seeds, plants_of(args.plants, "--plants"), gaits_of(args.gaits),
+                  ratios_of(args.ratios))
     if "adjustment" in sections:
         kind = args.adjust_plant
         if kind not in PLANTS:
