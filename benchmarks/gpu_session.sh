@@ -164,12 +164,12 @@ robust_data)
   wait; pack ;;
 install_robust)
   # robust_data's networks in place of the shipped ones, for the phases after it in this call
-  # place TRAIN_OUT NETWORK METRICS_NAME: a finished train --out (its metrics.json written)
-  place() { [ -f $1/metrics.json ] || return 0; rm -rf $A/$2; cp -r $1/$2 $A/; cp $1/metrics.json $A/$3; }
+  # place TRAIN_OUT NETWORK DEST METRICS_NAME: a finished train --out (its metrics.json
+  # written) copied into the checkpoint directory DEST
+  place() { [ -f $1/metrics.json ] || return 0; rm -rf $3/$2; cp -r $1/$2 $3/; cp $1/metrics.json $3/$4; }
   for g in ${GAITS:-jump trot}; do
-    A=assets/checkpoints/$g
-    place $R/rck/$g classifier metrics.json
-    place $R/rpck/$g predictor predictor_metrics.json
+    place $R/rck/$g classifier assets/checkpoints/$g metrics.json
+    place $R/rpck/$g predictor assets/checkpoints/$g predictor_metrics.json
   done
   ls -la assets/checkpoints/* | tee $R/installed.txt ;;
 robust_search)

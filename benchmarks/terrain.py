@@ -96,7 +96,8 @@ def _plans_for(seeds, ratio):
     return jax.tree.map(lambda x: x[keep], terrains), np.stack(plans), np.asarray(seeds)[keep]
 
 
-def verify_cost(gait: str, sizes: list[int], plants: list[str] = ("ideal",)) -> None:
+def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str] = ("ideal",)
+                ) -> None:
     """One verification call's wall time against its number of plans [n], on each plant kind
     of ``plants`` (each plan its own plant: randomized plants are samples from key 7)."""
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
@@ -278,23 +279,25 @@ def main(argv=None) -> None:
             p.error(f"{option} takes {', '.join(PLANTS)}; got {text!r}")
         return plants
 
+    # every option checked before any section runs, so a bad value costs no benchmark time
+    verify_plants = plants_of(args.verify_plants, "--verify-plants")
+    reference_plants = plants_of(args.plants, "--plants")
+    gaits, ratios = gaits_of(args.gaits), ratios_of(args.ratios)
+    if args.adjust_plant not in PLANTS:
+        p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {args.adjust_plant!r}")
     sections = args.sections.split(",")
     if "physics" in sections:
         physics(args.batches, args.steps)
     if "verify" in sections:
-        verify_cost("jump", args.verify_sizes, plants_of(args.verify_plants, "--verify-plants"))
+        verify_cost("jump", args.verify_sizes, verify_plants)
     if "reference" in sections:
-        reference(args.seeds, plants_of(args.plants, "--plants"), gaits_of(args.gaits),
-                  ratios_of(args.ratios))
+        reference(args.seeds, reference_plants, gaits, ratios)
     if "adjustment" in sections:
-        kind = args.adjust_plant
-        if kind not in PLANTS:
-            p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {kind!r}")
         if args.plans == ["straight"]:
-            sets = _straight_plan_sets(gaits_of(args.gaits), ratios_of(args.ratios), args.seeds)
+            sets = _straight_plan_sets(gaits, ratios, args.seeds)
         else:
             sets = _search_plan_sets(args.plans)
-        adjustment(sets, args.checkpoints, kind)
+        adjustment(sets, args.checkpoints, args.adjust_plant)
 
 
 if __name__ == "__main__":
