@@ -30,6 +30,9 @@
 #           their union (jump) or the level field alone (trot), as shipped before; RD_PPLANT: the
 #           level-field set's plant (default randomized; nominal: a predictor of the plant verified on)
 #           (results.tar.gz: rck/GAIT/...); the gaits run side by side
+#   nominal_predictor  issue 20 item 4: predictors from nominal-plant data (per gait of NP_GAITS,
+#           default jump): flat ground with commanded heights (NP_N) and a level field (NP_PN),
+#           trained on their union (results.tar.gz: npck/GAIT) and on the level field (npck_level)
 #   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
 #           copy), so that robust_search after it in the same call searches with them
 #   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT),
@@ -162,6 +165,25 @@ robust_data)
     pack
   ) & done
   wait; pack ;;
+nominal_predictor)
+  # issue 20 item 4 (jump): predictors of the plant verified on (nominal), from a flat-ground
+  # set with commanded heights (as the data phase's) and a level-field set (--height 0), both
+  # on the nominal plant; trained on their union (npck/GAIT) and on the level field alone
+  # (npck_level/GAIT)
+  for g in ${NP_GAITS:-jump}; do
+    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions ${NP_N:-143000} --num-envs 16384 \
+      --plan-length 9 --seed 0 --plant nominal --no-progress --out /tmp/ndata/$g > $R/ncollect_$g.txt 2>&1
+    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions ${NP_PN:-131072} --num-envs 16384 \
+      --plan-length 8 --seed 5 --height 0 --plant nominal --no-progress --out /tmp/npdata/$g \
+      > $R/npcollect_$g.txt 2>&1
+    pack
+    timeout $(left) python3 -m mjxplan.train --data /tmp/ndata/$g /tmp/npdata/$g --out $R/npck/$g \
+      --networks predictor > $R/nptrain_$g.txt 2>$R/nptrain_log_$g.txt
+    pack
+    timeout $(left) python3 -m mjxplan.train --data /tmp/npdata/$g --out $R/npck_level/$g \
+      --networks predictor > $R/nptrain_level_$g.txt 2>$R/nptrain_level_log_$g.txt
+    pack
+  done ;;
 install_robust)
   # robust_data's networks in place of the shipped ones, for the phases after it in this call
   # place TRAIN_OUT NETWORK DEST METRICS_NAME: a finished train --out (its metrics.json

@@ -347,18 +347,25 @@ def sweep_png(path: str | os.PathLike, curves: Mapping[tuple[str, str], Mapping[
 
 def learning_curve_png(path: str | os.PathLike, doc: Mapping[str, Any]) -> Path:
     """A PPO run's learning curve (``mjxplan.rl.train``'s ``metrics.json`` document ``doc``):
-    mean episode return and success rate against environment steps, a dashed line where each
-    curriculum stage after the first began.
+    mean episode return, mean episode length (actions) and the success and failure rates
+    (episodes ended: a success, a failure, else a time-out) against environment steps, a
+    dashed line where each curriculum stage after the first began.
 
     Raises:
       ImportError: matplotlib is not installed.
     """
     rows = [r for r in doc["curve"] if r["episodes"]]
-    fig = _new_figure((9, 3.2))
+    fig = _new_figure((12, 3.2))
     x = [r["env_steps"] for r in rows]
-    for ax, key, scale, label in zip(fig.subplots(1, 2), ("mean_return", "success_rate"),
-                                     (1, 100), ("mean episode return", "success rate (%)")):
-        ax.plot(x, [scale * r[key] for r in rows], marker=".")
+    panels = ((("mean_return", 1, None),), (("mean_length", 1, None),),
+              (("success_rate", 100, "success"), ("failure_rate", 100, "failure")))
+    labels = ("mean episode return", "mean episode length (actions)", "episodes ended (%)")
+    for ax, lines, label in zip(fig.subplots(1, 3), panels, labels):
+        for key, scale, name in lines:
+            if all(r.get(key) is not None for r in rows):
+                ax.plot(x, [scale * r[key] for r in rows], marker=".", label=name)
+        if any(name for _, _, name in lines):
+            ax.legend(fontsize=7)
         ax.set(xlabel="environment steps", ylabel=label)
         for s in doc["stages"][1:]:
             ax.axvline(s["from_env_steps"], color="0.6", lw=0.8, ls="--")

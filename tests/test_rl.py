@@ -167,6 +167,7 @@ def test_one_ppo_iteration_checkpoints_and_resumes(run_dir):
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["env_steps"] == 80 and [r["env_steps"] for r in doc["curve"]] == [40, 80]
     assert doc["machine"] and doc["train_seconds"] > 0 and len(doc["stages"]) == 1
+    assert all(r["machine"] == doc["machine"] for r in doc["curve"])
     # The optimizer state resumed: Adam counted both training steps' minibatch updates
     # (2 per step), where a fresh optimizer would count 2.
     ppo = train_lib.PPOConfig(**doc["stages"][0]["ppo"])
@@ -236,7 +237,8 @@ def test_learning_curve_png(tmp_path):
     pytest.importorskip("matplotlib")
     from mjxplan import viz
     curve = [{"env_steps": 100 * i, "episodes": 4 * (i > 0), "mean_return": -1.0 + i,
-              "success_rate": 0.1 * i} for i in range(4)]
+              "mean_length": 10.0 * i, "success_rate": 0.1 * i, "failure_rate": 0.5}
+             for i in range(4)]
     doc = {"curve": curve, "machine": "cpu", "stages": [{"from_env_steps": 0},
                                                         {"from_env_steps": 200}]}
     assert viz.learning_curve_png(tmp_path / "c.png", doc).stat().st_size > 0

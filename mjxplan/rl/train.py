@@ -25,10 +25,10 @@ the newest checkpoint is there already). A **curriculum stage** is a rerun with 
 policy, optimizer and normaliser carry over (the observation size and network sizes must
 match); ``metrics.json`` lists the stages.
 
-Outputs in ``DIR``: ``checkpoints/`` (Orbax), ``metrics.json`` (environment steps, training
-wall time with compilation apart, machine, the learning curve per chunk: mean episode return,
-success rate, episodes ended, losses; the stages), ``learning_curve.png`` (matplotlib,
-optional). Progress: one line per chunk.
+Outputs in ``DIR``: ``checkpoints/`` (Orbax), ``metrics.json`` (rewritten after every chunk:
+environment steps, training wall time with compilation apart, machine, the learning curve per
+chunk: mean episode return, success rate, episodes ended, losses; the stages),
+``learning_curve.png`` (matplotlib, optional; also drawn by a rerun with nothing to do). Progress: one line per chunk.
 
 Shape legend: ``B`` environments (``num_envs``), ``U`` unroll length, ``O`` observation size.
 """
@@ -458,6 +458,8 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
         ts, meta = got
         env_steps, resumed = int(meta["env_steps"]), int(meta["env_steps"])
         history, stages, wall = meta["curve"], meta["stages"], float(meta["train_seconds"])
+        for row in history:           # rows of runs before rows named their machine
+            row.setdefault("machine", meta.get("machine"))
         if (meta["observation_size"], meta["ppo"]["policy_hidden"], meta["ppo"]["value_hidden"]
                 ) != (tr.env.observation_size, ppo.policy_hidden, ppo.value_hidden):
             raise CheckpointError(f"checkpoint in {out} has other networks or observations")
@@ -468,6 +470,8 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
         progress(f"{out}: {env_steps:,} environment steps already (--steps {steps:,}); "
                  f"nothing to do")
         doc = _metrics_doc(out, env_steps, wall, history, stages, env_config, ppo, tr)
+        if plot:
+            _plot(out, doc, progress)
         return RunResult(env_steps, 0, resumed, 0.0, 0.0, doc)
     # Fresh episodes, keyed by where the run is (a resumed run does not repeat its episodes).
     reset_keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(ppo.seed + 1),
@@ -483,7 +487,7 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
     progress(f"compiled in {compile_s:.0f} s; {how} ({ppo.num_envs} environments, "
              f"{ppo.env_steps_per_chunk:,} environment steps per chunk, ratio "
              f"{env_config.ratio:g}, {env_config.layout}, {env_config.plant} plant)")
-    chunks, this_wall = 0, 0.0
+    chunks, this_wall, here = 0, 0.0, records.machine()
     while env_steps < steps:
         t0 = time.perf_counter()
         ts, state, stats = compiled(ts, state)
@@ -496,26 +500,34 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
         per = {k: stats[s] / n if n else None for k, s in (
             ("success_rate", "successes"), ("failure_rate", "failures"),
             ("mean_return", "return_sum"), ("mean_length", "length_sum"))}
-        row = {"env_steps": env_steps, "train_seconds": wall + this_wall, "episodes": n, **per,
+        row = {"env_steps": env_steps, "train_seconds": wall + this_wall, "episodes": n,
+               "machine": here, **per,
                **{k: stats[k] for k in ("reward_mean", "total_loss", "policy_loss", "v_loss",
                                         "entropy_loss") if k in stats}}
         history.append(row)
         save(out, ts, checkpoint_meta(env_steps, wall + this_wall, env_config, ppo, history,
                                       stages))
+        # metrics.json after every chunk too: a run stopped from outside keeps its curve
+        doc = _metrics_doc(out, env_steps, wall + this_wall, history, stages, env_config, ppo,
+                           tr)
         ret = "-" if row["mean_return"] is None else f"{row['mean_return']:.2f}"
         succ = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f} %"
         progress(f"env steps {env_steps:,}/{steps:,} | {ppo.env_steps_per_chunk / dt:,.0f} "
                  f"steps/s | episodes {int(n)} | return {ret} | success {succ} | "
                  f"reward/step {row['reward_mean']:.3f} | checkpoint saved")
-    doc = _metrics_doc(out, env_steps, wall + this_wall, history, stages, env_config, ppo, tr)
     if plot:
-        try:
-            from mjxplan import viz
-            viz.learning_curve_png(out / "learning_curve.png", doc)
-        except ImportError:
-            progress("matplotlib is not installed: no learning_curve.png (pip install -e "
-                     "'.[viz]')")
+        _plot(out, doc, progress)
     return RunResult(env_steps, chunks, resumed, compile_s, this_wall, doc)
+
+
+def _plot(out: Path, doc: dict, progress: Callable[[str], None]) -> None:
+    """``out/learning_curve.png`` from a metrics document (nothing without matplotlib)."""
+    try:
+        from mjxplan import viz
+        viz.learning_curve_png(out / "learning_curve.png", doc)
+    except ImportError:
+        progress("matplotlib is not installed: no learning_curve.png (pip install -e "
+                 "'.[viz]')")
 
 
 def _metrics_doc(out: Path, env_steps: int, wall: float, history: list, stages: list,
@@ -523,7 +535,10 @@ def _metrics_doc(out: Path, env_steps: int, wall: float, history: list, stages: 
     last = next((r for r in reversed(history) if r["episodes"]), None)
     final = {k: (last or {"episodes": 0}).get(k) for k in ("success_rate", "mean_return",
                                                            "episodes")}
-    doc = {"env_steps": env_steps, "train_seconds": wall, "machine": records.machine(),
+    # the machines the chunks ran on (a rerun with nothing to do names the trainers, not itself)
+    machines = list(dict.fromkeys(r["machine"] for r in history if r.get("machine")))
+    doc = {"env_steps": env_steps, "train_seconds": wall,
+           "machine": ", ".join(machines) or records.machine(),
            "device": records.device_kind(), "commit": records.commit(),
            "observation_size": tr.env.observation_size, "final": final, "stages": stages,
            "curve": history}
