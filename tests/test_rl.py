@@ -167,7 +167,8 @@ def test_one_ppo_iteration_checkpoints_and_resumes(run_dir):
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["env_steps"] == 80 and [r["env_steps"] for r in doc["curve"]] == [40, 80]
     assert doc["machine"] and doc["train_seconds"] > 0 and len(doc["stages"]) == 1
-    assert all(r["machine"] == doc["machine"] for r in doc["curve"])
+    assert all(r["machine"] == doc["machine"] and r["device"] == doc["device"]
+               and r["commit"] == doc["commit"] for r in doc["curve"])
     # The optimizer state resumed: Adam counted both training steps' minibatch updates
     # (2 per step), where a fresh optimizer would count 2.
     ppo = train_lib.PPOConfig(**doc["stages"][0]["ppo"])

@@ -28,7 +28,8 @@ match); ``metrics.json`` lists the stages.
 Outputs in ``DIR``: ``checkpoints/`` (Orbax), ``metrics.json`` (rewritten after every chunk:
 environment steps, training wall time with compilation apart, machine, the learning curve per
 chunk: mean episode return, success rate, episodes ended, losses; the stages),
-``learning_curve.png`` (matplotlib, optional; also drawn by a rerun with nothing to do). Progress: one line per chunk.
+``learning_curve.png`` (matplotlib, optional; also drawn by a rerun with nothing to do).
+Progress: one line per chunk.
 
 Shape legend: ``B`` environments (``num_envs``), ``U`` unroll length, ``O`` observation size.
 """
@@ -54,6 +55,8 @@ from flax import struct
 from mjxplan import cli
 from mjxplan import records
 from mjxplan.rl import env as env_lib
+from mjxplan.rl.checkpoints import (FORMAT, CheckpointError, checkpoint_dir,  # noqa: F401
+                                    latest_meta, restore, save)
 
 with contextlib.redirect_stdout(io.StringIO()):
     from brax.training import acting
@@ -62,13 +65,6 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax.training.agents.ppo import networks as ppo_networks
 
 #: The checkpoint metadata's format tag.
-FORMAT = "mjxplan.rl.ppo/1"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint directory that cannot be used (one-line message)."""
-
-
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     """PPO settings (brax's ``ppo.train`` arguments of the same names; defaults for a GPU).
@@ -315,61 +311,7 @@ def strip_weak_type(tree):
 
 
 # --------------------------------------------------------------------------------------------
-# Checkpoints.
-
-
-def checkpoint_dir(out: str | Path) -> Path:
-    return Path(out).resolve() / "checkpoints"
-
-
-def _manager(out: str | Path, create: bool):
-    import orbax.checkpoint as ocp
-    options = ocp.CheckpointManagerOptions(max_to_keep=2, create=create)
-    return ocp.CheckpointManager(checkpoint_dir(out), options=options,
-                                 item_names=("state", "meta"))
-
-
-def latest_meta(out: str | Path) -> dict | None:
-    """The newest checkpoint's metadata in ``out`` (None when there is none).
-
-    Raises:
-      CheckpointError: a checkpoint directory that cannot be read.
-    """
-    import orbax.checkpoint as ocp
-    if not checkpoint_dir(out).is_dir():
-        return None
-    try:
-        with _manager(out, create=False) as mgr:
-            step = mgr.latest_step()
-            if step is None:
-                return None
-            meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
-    except Exception as e:                                   # noqa: BLE001 (Orbax's many kinds)
-        raise CheckpointError(f"checkpoint in {out} cannot be read: "
-                              f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
-                              ) from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"checkpoint in {out} is not a {FORMAT} checkpoint")
-    return meta
-
-
-def restore(out: str | Path, template: TrainingState) -> tuple[TrainingState, dict] | None:
-    """The newest checkpoint in ``out`` restored into ``template``'s structure, and its
-    metadata; None when there is none. ``CheckpointError`` (one line) when it cannot be read
-    or does not match (another observation size or network)."""
-    import orbax.checkpoint as ocp
-    meta = latest_meta(out)
-    if meta is None:
-        return None
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
-    try:
-        with _manager(out, create=False) as mgr:
-            got = mgr.restore(meta["env_steps"], args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract)))["state"]
-    except Exception as e:                                   # noqa: BLE001
-        raise CheckpointError(f"checkpoint in {out} does not match this setting (observation "
-                              f"size, network sizes): {type(e).__name__}") from None
-    return got, meta
+# Checkpoints (the Orbax pieces: mjxplan.rl.checkpoints).
 
 
 def checkpoint_meta(env_steps: int, train_seconds: float, env_config: env_lib.EnvConfig,
@@ -381,16 +323,6 @@ def checkpoint_meta(env_steps: int, train_seconds: float, env_config: env_lib.En
             "env": dataclasses.asdict(env_config), "ppo": dataclasses.asdict(ppo),
             "curve": curve or [], "stages": stages or [], "machine": records.machine(),
             "commit": records.commit()}
-
-
-def save(out: str | Path, ts: TrainingState, meta: dict) -> None:
-    """Writes checkpoint ``meta["env_steps"]`` (Orbax: written to a temporary directory and
-    renamed, so a cut-off write leaves the previous checkpoint the newest)."""
-    import orbax.checkpoint as ocp
-    with _manager(out, create=True) as mgr:
-        mgr.save(meta["env_steps"], args=ocp.args.Composite(
-            state=ocp.args.StandardSave(ts), meta=ocp.args.JsonSave(meta)))
-        mgr.wait_until_finished()
 
 
 def load_policy(out: str | Path, deterministic: bool = True):
@@ -458,8 +390,8 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
         ts, meta = got
         env_steps, resumed = int(meta["env_steps"]), int(meta["env_steps"])
         history, stages, wall = meta["curve"], meta["stages"], float(meta["train_seconds"])
-        for row in history:           # rows of runs before rows named their machine
-            row.setdefault("machine", meta.get("machine"))
+        for row in history:        # rows written before rows named their machine and commit
+            row.update({k: row.get(k) or v for k, v in _ran_on(meta).items()})
         if (meta["observation_size"], meta["ppo"]["policy_hidden"], meta["ppo"]["value_hidden"]
                 ) != (tr.env.observation_size, ppo.policy_hidden, ppo.value_hidden):
             raise CheckpointError(f"checkpoint in {out} has other networks or observations")
@@ -487,7 +419,8 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
     progress(f"compiled in {compile_s:.0f} s; {how} ({ppo.num_envs} environments, "
              f"{ppo.env_steps_per_chunk:,} environment steps per chunk, ratio "
              f"{env_config.ratio:g}, {env_config.layout}, {env_config.plant} plant)")
-    chunks, this_wall, here = 0, 0.0, records.machine()
+    chunks, this_wall = 0, 0.0
+    here = _ran_on()
     while env_steps < steps:
         t0 = time.perf_counter()
         ts, state, stats = compiled(ts, state)
@@ -501,7 +434,7 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
             ("success_rate", "successes"), ("failure_rate", "failures"),
             ("mean_return", "return_sum"), ("mean_length", "length_sum"))}
         row = {"env_steps": env_steps, "train_seconds": wall + this_wall, "episodes": n,
-               "machine": here, **per,
+               **here, **per,
                **{k: stats[k] for k in ("reward_mean", "total_loss", "policy_loss", "v_loss",
                                         "entropy_loss") if k in stats}}
         history.append(row)
@@ -520,6 +453,15 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
     return RunResult(env_steps, chunks, resumed, compile_s, this_wall, doc)
 
 
+def _ran_on(meta: dict | None = None) -> dict[str, str]:
+    """Machine, device kind and commit of this process, or of a checkpoint's ``meta``."""
+    if meta is not None:
+        return {"machine": meta.get("machine"), "commit": meta.get("commit"),
+                "device": (meta.get("machine") or "").split(" (")[0]}
+    return {"machine": records.machine(), "device": records.device_kind(),
+            "commit": records.commit()}
+
+
 def _plot(out: Path, doc: dict, progress: Callable[[str], None]) -> None:
     """``out/learning_curve.png`` from a metrics document (nothing without matplotlib)."""
     try:
@@ -535,11 +477,12 @@ def _metrics_doc(out: Path, env_steps: int, wall: float, history: list, stages: 
     last = next((r for r in reversed(history) if r["episodes"]), None)
     final = {k: (last or {"episodes": 0}).get(k) for k in ("success_rate", "mean_return",
                                                            "episodes")}
-    # the machines the chunks ran on (a rerun with nothing to do names the trainers, not itself)
-    machines = list(dict.fromkeys(r["machine"] for r in history if r.get("machine")))
-    doc = {"env_steps": env_steps, "train_seconds": wall,
-           "machine": ", ".join(machines) or records.machine(),
-           "device": records.device_kind(), "commit": records.commit(),
+    # where the chunks ran (a rerun with nothing to do names those, not itself): machines and
+    # devices in order, the newest chunk's commit
+    ran = {k: list(dict.fromkeys(r[k] for r in history if r.get(k))) or [v]
+           for k, v in _ran_on().items()}
+    doc = {"env_steps": env_steps, "train_seconds": wall, "machine": ", ".join(ran["machine"]),
+           "device": ", ".join(ran["device"]), "commit": ran["commit"][-1],
            "observation_size": tr.env.observation_size, "final": final, "stages": stages,
            "curve": history}
     out.mkdir(parents=True, exist_ok=True)
