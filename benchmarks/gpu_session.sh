@@ -32,7 +32,7 @@
 #           (results.tar.gz: rck/GAIT/...); the gaits run side by side
 #   nominal_predictor  issue 20 item 4: predictors from nominal-plant data (per gait of NP_GAITS,
 #           default jump): flat ground with commanded heights (NP_N) and a level field (NP_PN),
-#           trained on their union (results.tar.gz: npck/GAIT) and on the level field (npck_level)
+#           trained on their union (results.tar.gz: npck/GAIT) and on the level field (npck_level/GAIT)
 #   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
 #           copy), so that robust_search after it in the same call searches with them
 #   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT),

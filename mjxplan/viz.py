@@ -361,9 +361,9 @@ def learning_curve_png(path: str | os.PathLike, doc: Mapping[str, Any]) -> Path:
               (("success_rate", 100, "success"), ("failure_rate", 100, "failure")))
     labels = ("mean episode return", "mean episode length (actions)", "episodes ended (%)")
     for ax, lines, label in zip(fig.subplots(1, 3), panels, labels):
-        for key, scale, name in lines:
-            if all(r.get(key) is not None for r in rows):
-                ax.plot(x, [scale * r[key] for r in rows], marker=".", label=name)
+        for key, scale, name in lines:          # a chunk without the value: a gap
+            ax.plot(x, [np.nan if r.get(key) is None else scale * r[key] for r in rows],
+                    marker=".", label=name)
         if any(name for _, _, name in lines):
             ax.legend(fontsize=7)
         ax.set(xlabel="environment steps", ylabel=label)

@@ -311,3 +311,15 @@ def test_brax_ppo_train_accepts_the_env(env, monkeypatch):
                                           policy_hidden_layer_sizes=(32, 32),
                                           value_hidden_layer_sizes=(32, 32)))
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(params[1]))
+
+
+@pytest.mark.parametrize("machine, device", [
+    ("16-core CPU (AMD EPYC, jax 0.10.2)", "cpu"),
+    ("NVIDIA H200 (gpu, jax 0.11.2)", "NVIDIA H200"),
+])
+def test_where_rows_ran_from_an_older_checkpoint(machine, device):
+    """Checkpoints written before their metadata named the device: it follows from the
+    machine, as ``records.device_kind`` would have named it."""
+    got = train_lib._ran_on({"machine": machine, "commit": "abc1234"})
+    assert got == {"machine": machine, "device": device, "commit": "abc1234"}
+    assert train_lib._ran_on({"machine": machine, "device": "x", "commit": "c"})["device"] == "x"

@@ -64,7 +64,6 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax.training.agents.ppo import losses as ppo_losses
     from brax.training.agents.ppo import networks as ppo_networks
 
-#: The checkpoint metadata's format tag.
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     """PPO settings (brax's ``ppo.train`` arguments of the same names; defaults for a GPU).
@@ -321,8 +320,7 @@ def checkpoint_meta(env_steps: int, train_seconds: float, env_config: env_lib.En
     return {"format": FORMAT, "env_steps": int(env_steps), "train_seconds": train_seconds,
             "observation_size": env_lib.observation_size(env_config),
             "env": dataclasses.asdict(env_config), "ppo": dataclasses.asdict(ppo),
-            "curve": curve or [], "stages": stages or [], "machine": records.machine(),
-            "commit": records.commit()}
+            "curve": curve or [], "stages": stages or [], **_ran_on()}
 
 
 def load_policy(out: str | Path, deterministic: bool = True):
@@ -390,14 +388,18 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
         ts, meta = got
         env_steps, resumed = int(meta["env_steps"]), int(meta["env_steps"])
         history, stages, wall = meta["curve"], meta["stages"], float(meta["train_seconds"])
-        for row in history:        # rows written before rows named their machine and commit
-            row.update({k: row.get(k) or v for k, v in _ran_on(meta).items()})
+        if len(stages) == 1:
+            # rows written before rows named where they ran: a one-stage run's are taken to
+            # have run where its newest checkpoint was written (several stages: left unnamed)
+            for row in history:
+                row.update({k: row.get(k) or v for k, v in _ran_on(meta).items()})
         if (meta["observation_size"], meta["ppo"]["policy_hidden"], meta["ppo"]["value_hidden"]
                 ) != (tr.env.observation_size, ppo.policy_hidden, ppo.value_hidden):
             raise CheckpointError(f"checkpoint in {out} has other networks or observations")
     setting = {"env": dataclasses.asdict(env_config), "ppo": dataclasses.asdict(ppo)}
-    if not stages or {k: stages[-1][k] for k in ("env", "ppo")} != setting:
-        stages.append({"from_env_steps": env_steps, **setting})
+    if env_steps < steps and (not stages
+                              or {k: stages[-1][k] for k in ("env", "ppo")} != setting):
+        stages.append({"from_env_steps": env_steps, **setting})     # only when it trains
     if env_steps >= steps:
         progress(f"{out}: {env_steps:,} environment steps already (--steps {steps:,}); "
                  f"nothing to do")
@@ -455,9 +457,11 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
 
 def _ran_on(meta: dict | None = None) -> dict[str, str]:
     """Machine, device kind and commit of this process, or of a checkpoint's ``meta``."""
-    if meta is not None:
-        return {"machine": meta.get("machine"), "commit": meta.get("commit"),
-                "device": (meta.get("machine") or "").split(" (")[0]}
+    if meta is not None:               # device: saved since 2026-12-21, else from the machine
+        machine = meta.get("machine") or ""
+        device = meta.get("device") or ("cpu" if "-core CPU" in machine
+                                        else machine.split(" (")[0])
+        return {"machine": machine or None, "commit": meta.get("commit"), "device": device or None}
     return {"machine": records.machine(), "device": records.device_kind(),
             "commit": records.commit()}
 
@@ -478,11 +482,13 @@ def _metrics_doc(out: Path, env_steps: int, wall: float, history: list, stages: 
     final = {k: (last or {"episodes": 0}).get(k) for k in ("success_rate", "mean_return",
                                                            "episodes")}
     # where the chunks ran (a rerun with nothing to do names those, not itself): machines and
-    # devices in order, the newest chunk's commit
+    # devices in order (" + " between them: names hold commas), the newest chunk's commit
     ran = {k: list(dict.fromkeys(r[k] for r in history if r.get(k))) or [v]
            for k, v in _ran_on().items()}
-    doc = {"env_steps": env_steps, "train_seconds": wall, "machine": ", ".join(ran["machine"]),
-           "device": ", ".join(ran["device"]), "commit": ran["commit"][-1],
+    newest = next((r["commit"] for r in reversed(history) if r.get("commit")), ran["commit"][0])
+    doc = {"env_steps": env_steps, "train_seconds": wall,
+           "machine": " + ".join(ran["machine"]), "device": " + ".join(ran["device"]),
+           "commit": newest,
            "observation_size": tr.env.observation_size, "final": final, "stages": stages,
            "curve": history}
     out.mkdir(parents=True, exist_ok=True)
