@@ -46,7 +46,8 @@
 #           pass), per gait of RS_GAITS (default jump): seeds 0-99 in one process with dyn, seeds
 #           0-9 one at a time (per-environment wall time), seeds 0-99 with kin (RS_STEPS);
 #           RS_ARGS: more benchmarks.search options (e.g. "--batch-envs 100 --max-candidates 1")
-#           results.tar.gz: rs/VARIANT/results.csv, rs1/VARIANT/results.csv
+#           results.tar.gz: rs/VARIANT/results.csv, rs1/VARIANT/results.csv (RS_TAG: a suffix
+#           of those folders, for runs of other RS_ARGS in one call)
 # Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
@@ -198,16 +199,18 @@ robust_search)
   # RS_STEPS (default dyn single kin): seeds 0-99 with dyn, seeds 0-9 one at a time (dyn), seeds
   # 0-99 with kin. RS_RESUME: an earlier call's unpacked results.tar.gz in the working tree,
   # whose rs/ and rs1/ rows are kept and not searched again
-  for d in rs rs1; do [ -n "$RS_RESUME" ] && [ -d $RS_RESUME/$d ] && mkdir -p $R/$d && cp -r $RS_RESUME/$d/. $R/$d/; done
+  # RS_TAG: a suffix of the output folders and logs (rs$RS_TAG/, rs1$RS_TAG/), so that runs
+  # with other RS_ARGS in the same call do not resume each other
+  for d in rs$RS_TAG rs1$RS_TAG; do [ -n "$RS_RESUME" ] && [ -d $RS_RESUME/$d ] && mkdir -p $R/$d && cp -r $RS_RESUME/$d/. $R/$d/; done
   for g in ${RS_GAITS:-jump}; do
     for step in ${RS_STEPS:-dyn single kin}; do
       v=$g:0.5:${step/single/dyn}:adjust:0.2:0.4:paper:${RS_K:-16q12}
       if [ $step = single ]; then
-        timeout $(left) python3 -m benchmarks.search --out $R/rs1 --seeds 0-9 --batch-envs 1 \
-          --variants $v $RS_ARGS > $R/rsearch_${g}_single.txt 2>&1
+        timeout $(left) python3 -m benchmarks.search --out $R/rs1$RS_TAG --seeds 0-9 --batch-envs 1 \
+          --variants $v $RS_ARGS > $R/rsearch_${g}_single$RS_TAG.txt 2>&1
       else
-        timeout $(left) python3 -m benchmarks.search --out $R/rs --seeds 0-99 --variants $v \
-          $RS_ARGS > $R/rsearch_${g}_$step.txt 2>&1
+        timeout $(left) python3 -m benchmarks.search --out $R/rs$RS_TAG --seeds 0-99 --variants $v \
+          $RS_ARGS > $R/rsearch_${g}_$step$RS_TAG.txt 2>&1
       fi
       pack
     done

@@ -30,7 +30,8 @@ from mjxplan import terrain as terrain_lib
 
 def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                 max_candidates: int | None, max_rollouts: int | None = None,
-                max_iterations: int | None = None) -> tuple[list[records.SearchRecord], float]:
+                max_iterations: int | None = None,
+                max_idle_iterations: int | None = None) -> tuple[list[records.SearchRecord], float]:
     """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
     variant's records over ``seeds`` and this process's search time (compilation apart)."""
     parts = text.split(":")
@@ -50,7 +51,8 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                                   max_candidates=batching.max_candidates, plant=plant,
                                   plants=batching.plants, plant_quorum=quorum, networks=nets)
     budget = {k: v for k, v in (("max_rollouts", max_rollouts),
-                                ("max_iterations", max_iterations)) if v is not None}
+                                ("max_iterations", max_iterations),
+                                ("max_idle_iterations", max_idle_iterations)) if v is not None}
     config = search_lib.SearchConfig(method=method, alpha=float(alpha), beta=float(beta),
                                      kinematics=kinematics, **budget)
     setting = records.Setting(gait, float(ratio), method, pc.adjust, config.alpha, config.beta,
@@ -78,6 +80,9 @@ def main(argv=None) -> None:
                    help="verification budget per search (default: none, the paper's setting)")
     p.add_argument("--max-iterations", type=int, default=None,
                    help="iteration budget per search (default: SearchConfig's)")
+    p.add_argument("--max-idle-iterations", type=int, default=None,
+                   help="a search ends after this many iterations without a new candidate "
+                        "(default: none, the paper's setting)")
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
     seeds = cli.parse_seeds(args.seeds, "--seeds")
@@ -86,7 +91,7 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         res, run_s = run_variant(text, seeds, Path(args.out) / text.replace(":", "_"),
                                  args.batch_envs, args.max_candidates, args.max_rollouts,
-                                 args.max_iterations)
+                                 args.max_iterations, args.max_idle_iterations)
         elapsed = time.perf_counter() - t0
         ok = [r for r in res if r.success]
         med = lambda k, rs=res: statistics.median(getattr(r, k) for r in rs) if rs else float("nan")  # noqa: E731
@@ -117,7 +122,8 @@ def main(argv=None) -> None:
               f"{args.batch_envs or 'default (cli.default_batching)'}; max-candidates "
               f"{args.max_candidates or 'default (cli.default_batching)'}; max-rollouts "
               f"{args.max_rollouts or 'none'}; max-iterations "
-              f"{args.max_iterations or 'default'}"
+              f"{args.max_iterations or 'default'}; max-idle-iterations "
+              f"{args.max_idle_iterations or 'none'}"
               "; run s: the whole process's search time without compilation (seeds run in "
               "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))

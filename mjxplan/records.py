@@ -2,7 +2,7 @@
 
 A ``SearchRecord`` is one search: its setting (gait, stone size, method, adjustment, heuristic
 weights, the plant it was verified on, robust verification's plants and quorum, the kinematic
-envelope), its outcome (success, iterations, verification rollouts and calls, wall time,
+envelope), its outcome (success, iterations, the first candidate's iteration, verification rollouts and calls, wall time,
 contact error, the fraction of its plants the plan succeeded on, the stone plan) and where it
 ran (device, commit). Records are rows of a CSV with the
 header ``FIELDS``; ``append`` writes one under an exclusive lock, so several processes may fill
@@ -14,7 +14,8 @@ twice (overlapping processes) counts once: ``unique`` keeps the first.
 Files written before this schema (the experiments' CSVs with method labels like
 ``dyn+adjust`` and no plan or commit; the files written before plants, whose searches all
 verified on the ideal plant, one plant, in the compact envelope; the files written before
-network sets, whose searches used the networks trained on the ideal plant) are converted by
+network sets, whose searches used the networks trained on the ideal plant; the files written
+before the first candidate's iteration, left empty there) are converted by
 ``python -m mjxplan.records upgrade FILE.csv ...``.
 
 Processes that wrote their own files (several hosts without a shared ``--out``) join them with
@@ -44,7 +45,7 @@ from mjxplan import terrain as terrain_lib
 
 FIELDS = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
           "beta", "plant", "plants", "plant_quorum", "kinematics", "networks", "success",
-          "iterations",
+          "iterations", "first_candidate_iteration",
           "verification_rollouts", "verification_calls", "wall_seconds", "contact_error_cm",
           "plant_success", "plan", "device", "commit")
 #: The fields that identify a search setting and seed: a rerun skips a row's key.
@@ -121,6 +122,8 @@ class SearchRecord:
       success: a verified plan was found.
       iterations, verification_rollouts, verification_calls: the search's counts (a rollout
         is one candidate, whatever its number of plants).
+      first_candidate_iteration: the iteration that produced the search's first candidate
+        plan (None: none did, or a row of an earlier schema, which did not record it).
       wall_seconds: search time, compilation apart.
       contact_error_cm: mean contact error of the verified plan (NaN without one).
       plant_success: the fraction of its plants the verified plan succeeded on (NaN without
@@ -152,6 +155,7 @@ class SearchRecord:
     kinematics: str = "compact"
     plant_success: float = math.nan
     networks: str = "randomized"
+    first_candidate_iteration: int | None = None
 
     @classmethod
     def from_result(cls, result, env_seed: int | None, gait: str, size_ratio: float,
@@ -167,7 +171,8 @@ class SearchRecord:
                    None if result.plan is None else np.asarray(result.plan).tolist(),
                    device_kind() if device is None else device, commit(), plant, int(plants),
                    int(plant_quorum), kinematics,
-                   float(getattr(result, "plant_success", math.nan)), networks)
+                   float(getattr(result, "plant_success", math.nan)), networks,
+                   getattr(result, "first_candidate_iteration", None))
 
     @property
     def label(self) -> str:
@@ -180,7 +185,9 @@ class SearchRecord:
         seed, gait, ratio, method, adjust, alpha, beta, plant, k, q, kin, nets = self.key()
         return [seed, gait, ratio, f"{100 * self.size_ratio * _BASE_SIDE:.2f}", method,
                 adjust, alpha, beta, plant, k, q, kin, nets, str(int(self.success)),
-                str(self.iterations), str(self.verification_rollouts),
+                str(self.iterations),
+                "" if self.first_candidate_iteration is None else str(self.first_candidate_iteration),
+                str(self.verification_rollouts),
                 str(self.verification_calls), f"{self.wall_seconds:.3f}",
                 "" if math.isnan(err) else f"{err:.3f}",
                 "" if math.isnan(frac) else f"{frac:.4f}",
@@ -199,7 +206,9 @@ class SearchRecord:
                    row.get("device", ""), row.get("commit", ""), row["plant"],
                    int(row["plants"]), int(row["plant_quorum"]), row["kinematics"],
                    float(row["plant_success"]) if row["plant_success"] else math.nan,
-                   row["networks"])
+                   row["networks"],
+                   int(row["first_candidate_iteration"]) if row["first_candidate_iteration"]
+                   else None)
 
     def key(self) -> tuple[str, ...]:
         """The resume key (``KEY_FIELDS`` as written)."""
@@ -287,6 +296,7 @@ def plan_json(result, terrain_doc: dict, meta: dict) -> dict:
             "footholds": None if result.footholds is None else
             np.round(np.asarray(result.footholds), 6).tolist(),
             "iterations": result.iterations,
+            "first_candidate_iteration": getattr(result, "first_candidate_iteration", None),
             "verification_rollouts": result.verification_rollouts,
             "wall_seconds": result.wall_seconds,
             "contact_error_m": None if math.isnan(result.contact_error) else result.contact_error,
@@ -352,8 +362,10 @@ _SWEEP_V0 = ("gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
 _RECORDS_V1 = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
                "beta", "success", "iterations", "verification_rollouts", "verification_calls",
                "wall_seconds", "contact_error_cm", "plan", "device", "commit")
+#: The schema before the first candidate's iteration (not recorded: left empty).
+_RECORDS_V3 = tuple(f for f in FIELDS if f != "first_candidate_iteration")
 #: The schema before network sets (every search used the networks trained on the ideal plant).
-_RECORDS_V2 = tuple(f for f in FIELDS if f != "networks")
+_RECORDS_V2 = tuple(f for f in _RECORDS_V3 if f != "networks")
 
 
 def upgrade(path: str | Path) -> int:
@@ -369,7 +381,7 @@ def upgrade(path: str | Path) -> int:
         rows = list(reader)
     if header == FIELDS:
         return 0
-    if header not in (_CLI_V0, _SWEEP_V0, _RECORDS_V1, _RECORDS_V2):
+    if header not in (_CLI_V0, _SWEEP_V0, _RECORDS_V1, _RECORDS_V2, _RECORDS_V3):
         raise ValueError(f"{path}: unknown CSV header {','.join(header)}")
     out = []
     for r in rows:

@@ -44,13 +44,15 @@ def test_a_record_round_trips_through_its_row(tmp_path):
 
 def test_from_result_records_the_outcome():
     res = SearchResult(True, np.array([[5, 6, 7, 8]]), np.zeros((1, 4, 3)), 7, 3, 2, 0.5,
-                       0.0042, 2, plant_success=0.75)
+                       0.0042, 2, plant_success=0.75, first_candidate_iteration=4)
     r = records.SearchRecord.from_result(res, 9, "trot", 0.7, "kin", False, 0, 0, "nominal", 4,
                                          3, "paper", "runs/mine", device="x")
     assert r.plan == [[5, 6, 7, 8]] and math.isclose(r.contact_error_cm, 0.42)
     assert r.networks == "runs/mine"
     assert (r.plants, r.plant_quorum, r.kinematics, r.plant_success) == (4, 3, "paper", 0.75)
     assert r.device == "x" and r.commit == records.commit()
+    assert r.first_candidate_iteration == 4
+    assert records.SearchRecord.from_row(dict(zip(records.FIELDS, r.row()))) == r
     doc = records.plan_json(res, {"stones": []}, {"env_seed": 9})
     assert doc["schema"] == records.PLAN_SCHEMA and doc["stones"] == [[5, 6, 7, 8]]
 
@@ -105,10 +107,17 @@ def test_earlier_files_convert_once(tmp_path, capsys):
         "plant_quorum,kinematics,success,iterations,verification_rollouts,verification_calls,"
         "wall_seconds,contact_error_cm,plant_success,plan,device,commit\n"
         "6,jump,0.5,7.00,dyn,True,0.2,0.4,nominal,8,8,paper,0,24,24,24,90.0,,,,cpu,def\n")
+    before_first = tmp_path / "v3.csv"            # the schema before the first candidate
+    before_first.write_text(
+        "env_seed,gait,size_ratio,stone_side_cm,method,adjust,alpha,beta,plant,plants,"
+        "plant_quorum,kinematics,networks,success,iterations,verification_rollouts,"
+        "verification_calls,wall_seconds,contact_error_cm,plant_success,plan,device,commit\n"
+        "7,jump,0.5,7.00,dyn,True,0.2,0.4,nominal,8,6,paper,randomized,1,3,2,2,9.0,0.5,0.75,"
+        "\"[[1, 2, 3, 4]]\",cpu,abc\n")
     with pytest.raises(ValueError, match="python -m mjxplan.records upgrade"):
         records.read(sweep_v0)
     assert records.main(["upgrade", str(sweep_v0), str(cli_v0), str(before_plants),
-                         str(before_networks)]) == 0
+                         str(before_networks), str(before_first)]) == 0
     a, = records.records(sweep_v0)
     assert (a.method, a.adjust, a.env_seed, a.plan) == ("dyn", True, 3, None)
     # searches before plants verified on the ideal plant alone, in the compact envelope
@@ -121,6 +130,8 @@ def test_earlier_files_convert_once(tmp_path, capsys):
     d, = records.records(before_networks)
     assert (d.plant, d.plants, d.kinematics, d.networks, d.success) == ("nominal", 8, "paper",
                                                                         "ideal", False)
+    e, = records.records(before_first)
+    assert (e.iterations, e.first_candidate_iteration, e.networks) == (3, None, "randomized")
     b, = records.records(cli_v0)
     assert b.method == "kin" and not b.success and b.size_ratio == 0.7
     assert records.upgrade(cli_v0) == 0                       # already converted

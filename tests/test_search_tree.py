@@ -89,12 +89,14 @@ def golden_terrain() -> dict:
             "start": [23, 9, 21, 7], "goal": [27, 13, 25, 11]}
 
 
-def golden_search() -> dict:
-    """Runs the search (kin, no networks) with the rule verifier; returns its statistics."""
+def rule_search(config: SearchConfig, rejected: float = REJECTED
+                ) -> tuple[tree.SearchResult, list]:
+    """Runs the search on the golden terrain with the rule verifier (the first ``rejected``
+    candidates fail, the others pass); returns its result and the candidates verified."""
     planner = Planner(PlannerConfig(adjust=False, max_transitions=6, max_candidates=1),
                       num_stones=COLS * ROWS)
     t = terrain_lib.from_json(golden_terrain())
-    steps = planner.steps(t, SearchConfig(method="kin", max_iterations=300))
+    steps = planner.steps(t, config)
     verified = []
     try:
         request = next(steps)
@@ -102,13 +104,18 @@ def golden_search() -> dict:
             stones = [[int(np.argmin(np.linalg.norm(np.asarray(t.centers)[:, :2] - f[:2],
                                                     axis=-1))) for f in step]
                       for step in request.footholds[0][:request.num_transitions]]
-            ok = len(verified) >= REJECTED
+            ok = len(verified) >= rejected
             verified.append(stones)
             request = steps.send(verify_lib.Verification(
                 success=np.array([ok]), landed=None, on_goal=None,
                 contact_error=np.array([0.001]), transitions=None))
     except StopIteration as stop:
-        r = stop.value
+        return stop.value, verified
+
+
+def golden_search() -> dict:
+    """Runs the search (kin, no networks) with the rule verifier; returns its statistics."""
+    r, verified = rule_search(SearchConfig(method="kin", max_iterations=300))
     return {"success": r.success, "plan": np.asarray(r.plan).tolist(),
             "iterations": r.iterations, "verification_rollouts": r.verification_rollouts,
             "candidates_rejected": r.candidates_rejected, "tree_size": r.tree_size,
@@ -126,3 +133,26 @@ def test_golden_search_matches_the_stored_plan_and_tree():
     assert got["success"] and got["candidates_rejected"] == REJECTED
     assert got["plan"] == got["verified"][-1] and got["plan"][-1] == golden_terrain()["goal"]
     assert len({json.dumps(v) for v in got["verified"]}) == len(got["verified"])  # none twice
+
+
+def test_idle_budget_ends_a_search_without_new_candidates():
+    """``max_idle_iterations``: the first candidate's iteration is recorded; a budget one
+    short of it ends the search there with nothing verified; a budget that reaches it runs
+    the same search up to its last new candidate plus the budget."""
+    # Two greedy simulation steps: the first candidate comes only once the tree is deep.
+    config = dict(method="kin", max_iterations=300, n_sim=2)
+    full, verified = rule_search(SearchConfig(**config), rejected=np.inf)
+    first = full.first_candidate_iteration
+    assert not full.success and full.iterations == 300 and 1 < first < 300
+    assert full.verification_rollouts == len(verified) > 1
+    short, none = rule_search(SearchConfig(**config, max_idle_iterations=first - 1),
+                              rejected=np.inf)
+    assert short.iterations == first - 1 and short.verification_rollouts == 0 and not none
+    assert short.first_candidate_iteration is None
+    reach, some = rule_search(SearchConfig(**config, max_idle_iterations=first),
+                              rejected=np.inf)
+    assert reach.first_candidate_iteration == first and len(some) >= 1
+    assert some == verified[:len(some)]                  # the same search, cut short
+    assert first < reach.iterations <= 300
+    with pytest.raises(ValueError, match="max_idle_iterations"):
+        SearchConfig(max_idle_iterations=0)

@@ -86,6 +86,11 @@ class SearchConfig:
         max_candidates. Verification is what costs on an accelerator (about 2 s a call,
         whatever its size), so a cap bounds the searches that would otherwise verify over a
         thousand plans in a row and fail.
+      max_idle_iterations: the search ends, unsolved, once this many iterations in a row have
+        produced no new candidate plan (counted from the start or the last new candidate;
+        None: no such budget, the paper's setting). Searches that find no candidate at all
+        otherwise run all ``max_iterations``; in lock step their tree search holds up the
+        batched verification of the others (not in the paper).
       ucb_c: UCB exploration constant.
       n_sim: greedy simulation steps (see mjxplan.search.tree for why 5).
       t_feasible: pruning threshold on the feasibility score sigmoid(logit / 5) (None: the
@@ -106,6 +111,7 @@ class SearchConfig:
     beta: float = 0.0
     max_iterations: int = 10000
     max_rollouts: int | None = None
+    max_idle_iterations: int | None = None
     ucb_c: float = 0.01
     n_sim: int = 5
     t_feasible: float | None = None
@@ -122,6 +128,9 @@ class SearchConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.max_rollouts is not None and self.max_rollouts < 1:
             raise ValueError(f"max_rollouts must be positive, got {self.max_rollouts}")
+        if self.max_idle_iterations is not None and self.max_idle_iterations < 1:
+            raise ValueError(f"max_idle_iterations must be positive, got "
+                             f"{self.max_idle_iterations}")
         if self.n_sim < 0:
             raise ValueError(f"n_sim must not be negative, got {self.n_sim}")
 

@@ -151,6 +151,8 @@ class SearchResult:
         plants it was verified on), or None.
       plant_success: the fraction of its plants the verified plan succeeded on (robust
         verification, ``PlannerConfig.plants``), NaN without a plan.
+      first_candidate_iteration: the iteration that produced the first candidate plan, None
+        when none did.
     """
 
     success: bool
@@ -165,6 +167,7 @@ class SearchResult:
     tree_size: int = 0
     verification: Any = None
     plant_success: float = float("nan")
+    first_candidate_iteration: int | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -318,8 +321,12 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
 
     iteration = 0
     budget = math.inf if cfg.max_rollouts is None else cfg.max_rollouts
+    idle = math.inf if cfg.max_idle_iterations is None else cfg.max_idle_iterations
+    first_candidate, last_candidate = None, 0
     while iteration < cfg.max_iterations and found is None and stats["rollouts"] < budget:
         if iteration == cfg.iterations_per_round and not tried and not reachable():
+            break
+        if iteration - last_candidate >= idle:
             break
         iteration += 1
         i = select(nodes, cfg.ucb_c)
@@ -331,6 +338,9 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
         key = tuple(plan)
         if reached and len(plan) - 1 <= max_transitions and key not in tried:
             tried.add(key)                  # a candidate: its backup waits for verification
+            if first_candidate is None:
+                first_candidate = iteration
+            last_candidate = iteration
             pending.append((i, key, hstar))
             backup(nodes, i, hstar)
         else:
@@ -344,6 +354,8 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
         plan, feet, err, v = found
         fraction = float(v.plant_success) if v.plant_success is not None else 1.0
         return SearchResult(True, plan, feet, iteration, stats["rollouts"], stats["calls"],
-                            0.0, err, stats["rejected"], len(nodes), v, fraction)
+                            0.0, err, stats["rejected"], len(nodes), v, fraction,
+                            first_candidate)
     return SearchResult(False, None, None, iteration, stats["rollouts"], stats["calls"],
-                        0.0, float("nan"), stats["rejected"], len(nodes))
+                        0.0, float("nan"), stats["rejected"], len(nodes),
+                        first_candidate_iteration=first_candidate)
