@@ -12,12 +12,15 @@ accelerator; the nominal plant; the randomized network set), e.g. ``jump:0.5:dyn
 ``--out/VARIANT/results.csv`` (``mjxplan.records``, the search CLI's schema: a rerun skips
 finished seeds, and the table is computed from the CSV, so it covers resumed runs too, except
 "run s", the last process's search time). Batching follows ``cli.default_batching``, as in the
-search CLI.
+search CLI. A run stopped by SIGTERM or Ctrl-C (``timeout`` at a device call's deadline) still
+appends its table, the stopped variant's row from the seeds its CSV holds, marked partial.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import signal
 import statistics
 import time
 from pathlib import Path
@@ -70,6 +73,31 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     return [r for r in records.records(csv_path) if r.key() in wanted], seconds
 
 
+class Stopped(Exception):
+    """SIGTERM arrived (``timeout`` at a device call's deadline)."""
+
+
+def _stop(signum, frame):
+    raise Stopped(signal.Signals(signum).name)
+
+
+def summary_row(text: str, res: list[records.SearchRecord], run_s: float,
+                elapsed: float) -> list[str]:
+    """The table's row of variant ``text`` over its records ``res``."""
+    ok = [r for r in res if r.success]
+    med = lambda k: statistics.median(getattr(r, k) for r in res) if res else math.nan  # noqa: E731
+    r0 = res[0] if res else None
+    return [text, r0.plant if r0 else "-",
+            f"{r0.plants} (quorum {r0.plant_quorum})" if r0 else "-",
+            r0.networks if r0 else "-", r0.kinematics if r0 else "-", len(res),
+            f"{100 * len(ok) / max(len(res), 1):.0f}",
+            f"{statistics.mean(r.verification_rollouts for r in res):.2f}" if res else "-",
+            f"{med('iterations'):.0f}", f"{med('wall_seconds'):.2f}",
+            f"{sum(r.wall_seconds for r in res):.1f}", f"{run_s:.1f}", f"{elapsed:.0f}",
+            f"{statistics.mean(r.contact_error_cm for r in ok):.2f}" if ok else "-",
+            f"{statistics.mean(r.iterations for r in ok):.1f}" if ok else "-"]
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="0-49")
@@ -86,35 +114,33 @@ def main(argv=None) -> None:
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
     seeds = cli.parse_seeds(args.seeds, "--seeds")
-    rows = []
+    rows, stopped = [], ""
+    signal.signal(signal.SIGTERM, _stop)
     for text in args.variants:
         t0 = time.perf_counter()
-        res, run_s = run_variant(text, seeds, Path(args.out) / text.replace(":", "_"),
-                                 args.batch_envs, args.max_candidates, args.max_rollouts,
-                                 args.max_iterations, args.max_idle_iterations)
-        elapsed = time.perf_counter() - t0
-        ok = [r for r in res if r.success]
-        med = lambda k, rs=res: statistics.median(getattr(r, k) for r in rs) if rs else float("nan")  # noqa: E731
-        r0 = res[0] if res else None
-        rows.append([text, r0.plant if r0 else "-",
-                     f"{r0.plants} (quorum {r0.plant_quorum})" if r0 else "-",
-                     r0.networks if r0 else "-",
-                     r0.kinematics if r0 else "-", len(res),
-                     f"{100 * len(ok) / max(len(res), 1):.0f}",
-                     f"{statistics.mean(r.verification_rollouts for r in res):.2f}",
-                     f"{med('iterations'):.0f}", f"{med('wall_seconds'):.2f}",
-                     f"{sum(r.wall_seconds for r in res):.1f}", f"{run_s:.1f}",
-                     f"{elapsed:.0f}",
-                     f"{statistics.mean(r.contact_error_cm for r in ok):.2f}" if ok else "-",
-                     f"{statistics.mean(r.iterations for r in ok):.1f}" if ok else "-"])
+        out = Path(args.out) / text.replace(":", "_")
+        try:
+            res, run_s = run_variant(text, seeds, out, args.batch_envs, args.max_candidates,
+                                     args.max_rollouts, args.max_iterations,
+                                     args.max_idle_iterations)
+        except (Stopped, KeyboardInterrupt) as e:
+            wanted = set(seeds)
+            res = [r for r in records.records(out / "results.csv") if r.env_seed in wanted]
+            run_s = math.nan
+            stopped = (f"STOPPED ({type(e).__name__} {e}) during {text}: its row holds the "
+                       f"{len(res)} of {len(seeds)} seeds its CSV has (partial), later "
+                       "variants did not run; ")
+        rows.append(summary_row(text, res, run_s, time.perf_counter() - t0))
         print(rows[-1], flush=True)
+        if stopped:
+            break
     print(common.append(
         "Search (the library's Planner over seeds)",
         ["variant", "plant", "plants K", "networks", "kinematics", "seeds", "success %",
          "verification rollouts (mean)", "iterations (median)", "wall s (median, compile apart)",
          "sum of per-seed wall s", "run s (compile apart)", "process s (incl. compile)",
          "contact err cm (mean, found plans)", "iterations (mean, found plans)"], rows,
-        notes=f"Seeds {args.seeds}; variant gait:ratio:method:adjust:alpha:beta[:kinematics"
+        notes=stopped + f"Seeds {args.seeds}; variant gait:ratio:method:adjust:alpha:beta[:kinematics"
               "[:K[:plant[:networks]]]] (K may be KqQ); plants: mjxplan/plant.py (K of them: the "
               "plant named and K - 1 randomized samples; a candidate passes on its quorum, "
               "default verify.default_quorum); networks: the shipped set named "
@@ -127,6 +153,8 @@ def main(argv=None) -> None:
               "; run s: the whole process's search time without compilation (seeds run in "
               "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))
+    if stopped:
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":
