@@ -89,18 +89,24 @@ def golden_terrain() -> dict:
             "start": [23, 9, 21, 7], "goal": [27, 13, 25, 11]}
 
 
-def rule_search(config: SearchConfig, rejected: float = REJECTED
+def rule_search(config: SearchConfig, rejected: float = REJECTED, pauses: list | None = None
                 ) -> tuple[tree.SearchResult, list]:
     """Runs the search on the golden terrain with the rule verifier (the first ``rejected``
-    candidates fail, the others pass); returns its result and the candidates verified."""
+    candidates fail, the others pass); returns its result and the candidates verified. With
+    a list ``pauses``, the search pauses (``tree.run``) and the list gets, per pause, the
+    number of candidates verified before it."""
     planner = Planner(PlannerConfig(adjust=False, max_transitions=6, max_candidates=1),
                       num_stones=COLS * ROWS)
     t = terrain_lib.from_json(golden_terrain())
-    steps = planner.steps(t, config)
+    steps = planner.steps(t, config, pauses=pauses is not None)
     verified = []
     try:
         request = next(steps)
         while True:
+            if request is None:
+                pauses.append(len(verified))
+                request = steps.send(None)
+                continue
             stones = [[int(np.argmin(np.linalg.norm(np.asarray(t.centers)[:, :2] - f[:2],
                                                     axis=-1))) for f in step]
                       for step in request.footholds[0][:request.num_transitions]]
@@ -156,3 +162,21 @@ def test_idle_budget_ends_a_search_without_new_candidates():
     assert first < reach.iterations <= 300
     with pytest.raises(ValueError, match="max_idle_iterations"):
         SearchConfig(max_idle_iterations=0)
+
+
+def test_pauses_leave_the_search_as_it_is():
+    """``tree.run``'s pauses (lock step: a search without a candidate runs in chunks): the
+    same search and candidates, with a pause after every ``iterations_per_round`` iterations
+    that left nothing pending (the candidate-less start of an n_sim = 2 search has them)."""
+    for config in (SearchConfig(method="kin", max_iterations=300),
+                   SearchConfig(method="kin", max_iterations=300, n_sim=2)):
+        plain, verified = rule_search(config)
+        seen: list = []
+        paused, verified_paused = rule_search(config, pauses=seen)
+        assert verified_paused == verified
+        for f in ("success", "iterations", "verification_rollouts", "candidates_rejected",
+                  "tree_size", "first_candidate_iteration"):
+            assert getattr(paused, f) == getattr(plain, f), f
+        np.testing.assert_array_equal(paused.plan, plain.plan)
+    first = paused.first_candidate_iteration
+    assert seen[:first // 16] == [0] * (first // 16)       # one per 16 idle iterations

@@ -144,7 +144,12 @@ class Planner:
         if any(c.scores for c in configs):
             if self._scorer is None:
                 self.load_networks(configs)
-                self._scorer = scoring.Scorer(self.robot, self.classifier, self.predictor)
+                # On an accelerator the scoring runs on the host CPU: there it does not queue
+                # behind a batched verification call on the device, which the tree search
+                # of other searches overlaps in lock step (search_many).
+                host = None if jax.default_backend() == "cpu" else jax.devices("cpu")[0]
+                self._scorer = scoring.Scorer(self.robot, self.classifier, self.predictor,
+                                              host)
             self._scorer.compile(_score_sizes(configs))
 
     def load_networks(self, configs: Sequence[SearchConfig]) -> None:
@@ -168,9 +173,10 @@ class Planner:
         state = np.concatenate([[1.0, 0, 0, 0], q, np.zeros(6)]).astype(np.float32)
         return state, qpos[b:b + 3].astype(np.float32), 0.0
 
-    def steps(self, terrain: terrain_lib.Terrain, config: SearchConfig) -> tree.SearchSteps:
-        """One search as a generator of verification requests (``tree.run``); compile first
-        (``compile`` with ``config``)."""
+    def steps(self, terrain: terrain_lib.Terrain, config: SearchConfig,
+              pauses: bool = False) -> tree.SearchSteps:
+        """One search as a generator of verification requests (``tree.run``, with its
+        ``pauses``); compile first (``compile`` with ``config``)."""
         centers = np.asarray(terrain.centers)
         present = np.asarray(terrain.present)
         goal = tuple(int(i) for i in np.asarray(terrain.goal))
@@ -219,7 +225,7 @@ class Planner:
         state, pos, yaw = self.start_state(terrain)
         root = tree.Node(stones=start, parent=-1, state=state, pos=pos, yaw=yaw)
         return tree.run(root, goal, centers, config, evaluate, reachable,
-                        self.config.max_transitions, self.config.max_candidates)
+                        self.config.max_transitions, self.config.max_candidates, pauses)
 
     # -- searches ---------------------------------------------------------------------------
     def search(self, terrain: terrain_lib.Terrain,
@@ -244,9 +250,12 @@ class Planner:
                     ) -> list[SearchResult]:
         """Searches every terrain of ``terrains`` (same stone count) in lock step, as many at
         once as the largest compiled batch (``compile_lock_step``; compiled for all of them
-        when none is): each round, every live search runs until it asks for a verification,
-        and all their candidates are verified in one call, of the smallest compiled batch that
-        holds them. As a search ends, the next terrain takes its place in the same round.
+        when none is). Each round, the candidates of every search that asks for a
+        verification are verified in one call, of the smallest compiled batch that holds
+        them; while that call runs (asynchronously, on an accelerator), the searches that
+        have no candidate yet run on in chunks of ``iterations_per_round`` iterations
+        (``tree.run``'s pauses), each at least one chunk per round. As a search ends, the
+        next terrain takes its place. Each search is the same as alone (``search``).
 
         Args:
           configs: one ``SearchConfig`` for all, or one per terrain (so cells of a sweep share
@@ -276,14 +285,20 @@ class Planner:
         own = [0.0] * len(terrains)
         steps: dict[int, tree.SearchSteps] = {}
         queue = collections.deque(range(len(terrains)))
-        replies: dict[int, verify_lib.Verification] = {}
-        requests: dict[int, tree.VerifyRequest] = {}     # this round's, filled by advance
+        requests: dict[int, tree.VerifyRequest] = {}     # for the next call
+        searching: collections.deque[int] = collections.deque()   # live, nothing to verify
 
         def advance(i: int, reply) -> None:
+            """Runs search i to its next request, pause or end (``reply`` None to start it or
+            after a pause)."""
             t0 = time.perf_counter()
             try:
-                requests[i] = next(steps[i]) if reply is None else steps[i].send(reply)
+                request = steps[i].send(reply)
                 own[i] += time.perf_counter() - t0
+                if request is None:
+                    searching.append(i)
+                else:
+                    requests[i] = request
             except StopIteration as stop:
                 own[i] += time.perf_counter() - t0
                 results[i] = stop.value
@@ -292,16 +307,21 @@ class Planner:
                 if on_result is not None:
                     on_result(i, results[i])
 
-        while True:
-            requests.clear()
-            for i, reply in replies.items():
-                advance(i, reply)
-            while queue and len(requests) < sizes[-1]:
+        def refill() -> None:
+            while queue and len(steps) < sizes[-1]:
                 i = queue.popleft()
-                steps[i] = self.steps(terrains[i], configs[i])
+                steps[i] = self.steps(terrains[i], configs[i], pauses=True)
                 advance(i, None)
+
+        refill()
+        while steps:
+            due = list(searching)                 # each gets a chunk this round
+            searching.clear()
             if not requests:
-                break
+                for i in due:
+                    advance(i, None)
+                refill()
+                continue
             order = list(requests)
             size = next(s for s in sizes if s >= len(order))
             fill = [order[j % len(order)] for j in range(size)]
@@ -309,13 +329,19 @@ class Planner:
             tb = jax.tree.map(lambda *x: np.repeat(np.stack(x), k, axis=0),
                               *[terrains[i] for i in fill])
             n = max(requests[i].num_transitions for i in order)
+            requests.clear()
             t0 = time.perf_counter()
-            v = jax.tree.map(np.asarray, self._verify_many[size](tb, plans, n))
+            call = self._verify_many[size](tb, plans, n)          # dispatched, not awaited
+            while due and not all(x.is_ready() for x in jax.tree.leaves(call)):
+                advance(due.pop(0), None)
+            v = jax.tree.map(np.asarray, call)
             dt = time.perf_counter() - t0
-            replies = {}
+            for i in due:
+                advance(i, None)
             for slot, i in enumerate(order):
                 own[i] += dt
-                replies[i] = jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v)
+                advance(i, jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v))
+            refill()
         return results
 
     def search_all(self, terrains: Sequence[terrain_lib.Terrain],

@@ -118,11 +118,14 @@ class Scorer:
 
     Successors are padded to a ``bucket`` size (few compiled shapes). Host arrays go in as numpy
     and come back in one ``device_get``: per-array conversions and transfers took most of a
-    search's host time (profiled, trot, 1 500 iterations).
+    search's host time (profiled, trot, 1 500 iterations). ``device``: where it runs (None:
+    JAX's default device); the networks are placed there, and the scoring follows them.
     """
 
     def __init__(self, robot: robot_lib.Robot, classifier: networks.TrainedModel,
-                 predictor: networks.TrainedModel):
+                 predictor: networks.TrainedModel, device: jax.Device | None = None):
+        if device is not None:
+            classifier, predictor = jax.device_put((classifier, predictor), device)
         self.classifier, self.predictor = classifier, predictor
         kin, radius = robot.kin, robot.foot_radius
         self._fn = jax.jit(lambda c, p, *a: score_successors(c, p, kin, radius, *a))

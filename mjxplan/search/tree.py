@@ -19,7 +19,10 @@ the stone under each foot plus the robot state predicted there. One iteration:
 be verified and receives their ``Verification``, so a caller can verify the candidates of many
 searches in one batched call (``Planner.search_many``). Candidates are gathered over
 ``iterations_per_round`` iterations (or until ``max_candidates`` are pending); a failed plan
-backs up -h*, the first verified plan ends the search.
+backs up -h*, the first verified plan ends the search. With ``pauses``, it also yields None
+(and is sent None back) after every ``iterations_per_round`` iterations that left no
+candidate pending, so a lock-step caller can run such a search in chunks, while a batched
+call for the others is in flight, instead of to its next candidate in one go.
 
 Reach pruning (``SearchConfig.reach_pruning``, the paper envelope; not in the paper): the
 Planner's expansion keeps only successors from which the goal is at most the plan's remaining
@@ -271,14 +274,16 @@ def backup(nodes: list[Node], i: int, reward: float) -> None:
 # --------------------------------------------------------------------------------------------
 # The search loop.
 
-SearchSteps = Generator[VerifyRequest, Verification, SearchResult]
+SearchSteps = Generator[VerifyRequest | None, Verification | None, SearchResult]
 
 
 def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
         evaluate: EvaluateFn, reachable: Callable[[], bool], max_transitions: int,
-        max_candidates: int) -> SearchSteps:
+        max_candidates: int, pauses: bool = False) -> SearchSteps:
     """The search as a generator: yields ``VerifyRequest``s, receives their ``Verification``
-    [K], returns the ``SearchResult`` (its wall time is set by the caller).
+    [K], returns the ``SearchResult`` (its wall time is set by the caller). With ``pauses``
+    it also yields None, to be sent None, every ``iterations_per_round`` iterations without a
+    pending candidate (module docstring); the search is the same either way.
 
     Args:
       root: the start state's node.
@@ -348,6 +353,8 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
         if pending and (len(pending) >= max_candidates
                         or iteration % cfg.iterations_per_round == 0):
             yield from verify_pending()
+        elif pauses and not pending and iteration % cfg.iterations_per_round == 0:
+            yield None
     if pending and found is None and stats["rollouts"] < budget:
         yield from verify_pending()
     if found is not None:
