@@ -35,8 +35,8 @@
 #           trained on their union (results.tar.gz: npck/GAIT) and on the level field (npck_level/GAIT)
 #   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
 #           copy), so that robust_search after it in the same call searches with them
-#   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT),
-#           resumed from experiments/results/ppo (results.tar.gz: ppo/)
+#   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT, RL_ARGS),
+#           resumed from RL_FROM (default experiments/results/ppo; none: fresh) (results.tar.gz: ppo/)
 #   throughput_plants  issue 19's throughput row alone (jump, batch 8192, randomized and ideal)
 #   plants  the plant issue's figures: controller accuracy on 256 random plans per gait on the
 #           ideal, nominal and randomized plants; throughput, jump, batch 8192, randomized and
@@ -221,9 +221,12 @@ throughput_plants)
 rl)
   # issue 24's PPO policy, resumed from the committed run directory when there is one
   # (stage RL_RATIO / RL_LAYOUT, default big stones everywhere, up to RL_STEPS in all)
-  mkdir -p $R/ppo; cp -r experiments/results/ppo/. $R/ppo/ 2>/dev/null
+  # RL_FROM: the run directory resumed (default experiments/results/ppo; none: a fresh run);
+  # RL_ARGS: more mjxplan.rl.train options (e.g. "--off-top-margin 0.01")
+  mkdir -p $R/ppo
+  [ "${RL_FROM:-experiments/results/ppo}" != none ] && cp -r ${RL_FROM:-experiments/results/ppo}/. $R/ppo/ 2>/dev/null
   timeout $(left) python3 -m mjxplan.rl.train --out $R/ppo --steps ${RL_STEPS:-50000000} \
-    --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} > $R/rl_train.txt 2>&1
+    --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} $RL_ARGS > $R/rl_train.txt 2>&1
   pack ;;
 robustness)
   for f in stone_size_sweep heuristics; do

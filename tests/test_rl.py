@@ -6,6 +6,7 @@ compiled functions are module-scoped fixtures shared by the tests.
 """
 
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -81,10 +82,13 @@ def test_reset_step_jit_vmap(env, fns):
     assert bool(jnp.all(t.present))                        # "stones everywhere"
     np.testing.assert_allclose(t.sides, 0.9 * 0.14, rtol=1e-6)
     # The zero action stands still on the start stones: no failure, base up, finite.
+    assert set(s.metrics) == set(env_lib.METRICS)
     for _ in range(10):
         s = step(s, jnp.zeros((B, env_lib.ACTION_SIZE)))
         assert s.obs.shape == (B, o) and s.reward.shape == (B,)
         assert not bool(jnp.any(s.done)), s.metrics
+        assert all(not np.any(np.asarray(s.metrics[f"fail_{c}"]))
+                   for c in env_lib.FAILURE_CAUSES)
     assert bool(jnp.all(jnp.isfinite(s.obs))) and bool(jnp.all(jnp.isfinite(s.reward)))
     assert bool(jnp.all(s.pipeline_state.qpos[:, 2] > 0.2))
     assert int(s.info["t"][0]) == 10
@@ -101,6 +105,15 @@ def test_fall_ends_the_episode_as_a_failure(env, fns):
     assert np.all(np.asarray(s.done) == 1) and np.all(np.asarray(s.metrics["failure"]) == 1)
     assert np.all(np.asarray(s.metrics["success"]) == 0)
     assert np.all(np.asarray(s.reward) < -env.config.w_termination / 2)
+    # Its cause: the fall (a tilt of 0.6 rad against the 0.5 allowed).
+    assert set(s.metrics) == set(env_lib.METRICS)
+    assert np.all(np.asarray(s.metrics["fail_fallen"]) == 1)
+    assert np.all(np.asarray(s.metrics["fail_nonfinite"]) == 0)
+    # The reward is the sum of its terms, the termination penalty one of them.
+    terms = sum(np.asarray(s.metrics[f"reward_{t}"]) for t in env_lib.REWARD_TERMS)
+    np.testing.assert_allclose(terms, np.asarray(s.reward), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(s.metrics["reward_termination"]),
+                               -env.config.w_termination)
 
 
 def test_goal_held_for_three_checks_is_success(env, fns):
@@ -118,6 +131,27 @@ def test_goal_held_for_three_checks_is_success(env, fns):
             assert not bool(jnp.any(s.done)), i
     assert np.all(np.asarray(s.metrics["success"]) == 1) and np.all(np.asarray(s.done) == 1)
     assert np.all(np.asarray(s.metrics["failure"]) == 0)
+
+
+def test_a_foot_on_a_rim_fails_unless_within_the_margin(env, fns):
+    """The FL start stone moved forward so that its foot rests on the stone's rim, 5 mm outside
+    the top face: verification's rule (the default) ends the episode, a foot off the stone
+    tops; with ``off_top_margin`` 1 cm it goes on, the foot costing ``w_rim``."""
+    reset, strict = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(4), B))
+    t = s.info["terrain"]
+    fl = t.start[:, 0]
+    shift = 0.5 * t.sides[jnp.arange(B), fl] + 0.005
+    s.info["terrain"] = t.replace(centers=t.centers.at[jnp.arange(B), fl, 0].add(shift))
+    zero = jnp.zeros((B, env_lib.ACTION_SIZE))
+    a = strict(s, zero)
+    assert np.all(np.asarray(a.metrics["fail_off_top"]) == 1)
+    assert np.all(np.asarray(a.metrics["failure"]) == 1)
+    assert np.all(np.asarray(a.metrics["reward_rim"]) == 0)
+    lenient = env_lib.SteppingStones(dataclasses.replace(env.config, off_top_margin=0.01))
+    b = lenient.batched_step()(s, zero)
+    assert not np.any(np.asarray(b.metrics["failure"])) and not np.any(np.asarray(b.done))
+    np.testing.assert_allclose(np.asarray(b.metrics["reward_rim"]), -lenient.config.w_rim)
 
 
 class _Draws(env_lib.brax_base.Env):
@@ -169,6 +203,11 @@ def test_one_ppo_iteration_checkpoints_and_resumes(run_dir):
     assert doc["machine"] and doc["train_seconds"] > 0 and len(doc["stages"]) == 1
     assert all(r["machine"] == doc["machine"] and r["device"] == doc["device"]
                and r["commit"] == doc["commit"] for r in doc["curve"])
+    # Per-chunk failure causes and reward terms (None in a chunk where no episode ended).
+    assert all({f"fail_{c}_rate" for c in env_lib.FAILURE_CAUSES}
+               | {f"reward_{t}_per_action" for t in env_lib.REWARD_TERMS} <= set(r)
+               for r in doc["curve"])
+    assert "| failure " in logs[0]
     # The optimizer state resumed: Adam counted both training steps' minibatch updates
     # (2 per step), where a fresh optimizer would count 2.
     ppo = train_lib.PPOConfig(**doc["stages"][0]["ppo"])
@@ -233,6 +272,23 @@ def test_train_bad_options(tmp_path, capsys, extra, words):
     assert words in _one_line_error(train_lib.main, argv, capsys)
 
 
+def test_chunk_episode_means_and_progress_line():
+    """A chunk's failure causes, progress and reward terms per ended episode / action."""
+    stats = {"episodes": 4.0, "length_sum": 200.0, "progress_sum": 0.8,
+             **{f"fail_{c}_sum": float(i) for i, c in enumerate(env_lib.FAILURE_CAUSES)},
+             **{f"reward_{t}_sum": -2.0 for t in env_lib.REWARD_TERMS}}
+    assert set(train_lib.SUMMED_METRICS) <= set(env_lib.METRICS)
+    row = train_lib.episode_means(stats)
+    assert row["fail_collision_rate"] == 0.0 and row["fail_fallen_rate"] == 0.25
+    assert row["fail_off_top_rate"] == 0.5 and row["mean_progress"] == pytest.approx(0.2)
+    assert all(row[f"reward_{t}_per_action"] == -0.01 for t in env_lib.REWARD_TERMS)
+    line = train_lib.failure_line({"failure_rate": 0.75, **row})
+    assert line == "failure 75.0 % (collision 0, fallen 25, off-top 50, nonfinite 75)"
+    none = train_lib.episode_means({**stats, "episodes": 0.0, "length_sum": 0.0})
+    assert set(none.values()) == {None}
+    assert train_lib.failure_line({"failure_rate": None, **none}) == "failure -"
+
+
 def test_learning_curve_png(tmp_path):
     """The figure of a metrics.json document: a curve with a second curriculum stage."""
     pytest.importorskip("matplotlib")
@@ -276,6 +332,8 @@ def test_env_config_errors(env):
         env_lib.EnvConfig(ratio=0.1)
     with pytest.raises(env_lib.EnvError, match="control_dt"):
         env_lib.EnvConfig(control_dt=0.003)
+    with pytest.raises(env_lib.EnvError, match="off_top_margin"):
+        env_lib.EnvConfig(off_top_margin=-0.01)
     with pytest.raises(env_lib.EnvError, match="randomization_fn"):
         env_lib.wrap_for_training(env, randomization_fn=lambda s, r: s)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 
 #: the metadata's ``format`` field: a directory of another format is refused
 FORMAT = "mjxplan.rl.ppo/1"
@@ -60,7 +61,12 @@ def restore(out: str | Path, template: Any) -> tuple[Any, dict] | None:
     meta = latest_meta(out)
     if meta is None:
         return None
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+    # Every leaf on this process's default device: Orbax otherwise takes the shardings the
+    # checkpoint was written with and refuses one written on another machine (a GPU run's
+    # checkpoint restored on a CPU: "Topology mismatch").
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x),
+                                                           sharding=device), template)
     try:
         with _manager(out, create=False) as mgr:
             got = mgr.restore(meta["env_steps"], args=ocp.args.Composite(

@@ -48,13 +48,22 @@ on stones, no body contact, smooth actions; weights in ``EnvConfig``):
     - w_termination at a failure (fall, body contact, a foot off the stone tops, NaN)
     - w_torque * mean over the physics steps of sum(torque^2)
     - w_action_rate * sum((action - previous action)^2)
+    - w_rim * (feet on a stone's rim: ``off_top_margin``, 0 by default)
 
 where the goal base position is the goal stones' centroid less the nominal stance's (as
 ``terrain.start_qpos`` places the base on the start stones). The cap and the termination
 penalty's size make falling toward the goal cost more than it gains: with the progress term
 uncapped (50 per metre) against a termination of 5, a policy after 122 880 CPU training
 steps (128 environments, ratio 0.9, stones everywhere) lunged 0.19 m toward the goal and fell
-in every episode (29 actions on average, return +4.4; standing still: 0).
+in every episode (29 actions on average, return +4.4; standing still: 0). The first GPU run
+(39.3 M steps at these settings but ``w_action_rate`` 0.01; ``experiments/results/ppo``)
+froze instead: on 64 episodes its deterministic policy leaned 0.13 m toward the goal in 25
+actions and then stood on three feet to the time-out (no failure, no success), while its
+stochastic (training) policy failed in 67 %, every failure a foot off a start stone's top
+face, by a median 2 mm and at most 1.5 cm, 42 of the 44 such feet within 1 cm of the top's
+height: on its rim (``off_top_margin``), and paid 0.037 per action for action rate (the
+deterministic policy 0.001: a tax on exploration noise, more than the 0.024 of progress it
+earned), hence ``w_action_rate`` 0.002.
 
 Episode end and success, with the verification's tests and their settings
 (``verify.default_verify_config("trot")``, ``rollout.RolloutConfig``):
@@ -64,14 +73,23 @@ Episode end and success, with the verification's tests and their settings
   the stones under the feet), a non-finite state, or a foot in contact that is not on a stone
   top (``terrain.on_stones`` of the stone under it, ``top_tolerance``): the policy's analogue
   of verification's "every foot lands on the top face of its stone", so a foot on the ground
-  between stones or on a stone's side ends the episode;
+  between stones or on a stone's side ends the episode; with ``off_top_margin`` > 0 (a
+  training option; evaluation uses 0) a contact at most that far outside the top face and at
+  its height (the stone's rim) is not a failure but costs ``w_rim`` per foot and action;
 - success: ``verify.goal_held`` at the last ``goal_checks`` (3) checks, one ``check_period``
   apart: the four feet's contact points on the goal stones' top faces and no failure since
   (which the termination rule guarantees). Verification's slip rule (2 cm per stance) is not
   applied: a policy has no planned stances to measure it against.
 
-``metrics`` (summed over episodes by brax's ``EpisodeWrapper``): ``success``, ``failure``,
-``progress`` (m), ``on_goal``.
+``metrics`` (``METRICS``; summed over episodes by brax's ``EpisodeWrapper``), each of the
+step: ``success``, ``failure`` (0 / 1), ``progress`` (m), ``on_goal``; the failure's causes
+``fail_collision`` (body contact at any physics step of the action), ``fail_fallen``,
+``fail_off_top`` (a foot in contact not on a stone top) and ``fail_nonfinite`` (0 / 1; a failure
+may have several, and ``failure`` is 1 exactly when one is); and the reward's terms,
+weighted and signed as they enter it (``reward_progress``, ``reward_goal``,
+``reward_success``, ``reward_termination``, ``reward_torque``, ``reward_action_rate``,
+``reward_rim``: their sum is the reward, each made finite apart, so a non-finite torque does
+not wipe the termination penalty).
 
 Episodes are reset with a **fresh** terrain and plant (``ResampleAutoReset``), not to the
 first state as brax's ``AutoResetWrapper`` does: each episode its own sample. Under ``vmap`` a
@@ -113,6 +131,13 @@ with contextlib.redirect_stdout(io.StringIO()):
 LAYOUTS = ("everywhere", "experiments")
 #: Actions per policy step (the leg joints).
 ACTION_SIZE = 12
+#: The causes of a failure, each a ``metrics`` entry ``fail_CAUSE`` (module docstring).
+FAILURE_CAUSES = ("collision", "fallen", "off_top", "nonfinite")
+#: The reward terms, each a ``metrics`` entry ``reward_TERM`` (module docstring).
+REWARD_TERMS = ("progress", "goal", "success", "termination", "torque", "action_rate", "rim")
+#: The keys of ``State.metrics``, in order.
+METRICS = ("success", "failure", "progress", "on_goal", *(f"fail_{c}" for c in FAILURE_CAUSES),
+           *(f"reward_{t}" for t in REWARD_TERMS))
 
 
 class EnvError(ValueError):
@@ -140,6 +165,11 @@ class EnvConfig:
       w_termination: penalty at a failure (fall, body contact, foot off the stone tops).
       w_torque: penalty per N^2 m^2 of summed squared torques.
       w_action_rate: penalty per unit of summed squared action change.
+      off_top_margin: a foot contact at most this far (m) outside its stone's top face and no
+        lower than ``top_tolerance`` below the top (on the stone's rim) is not a failure but
+        costs ``w_rim``; 0: verification's rule (every contact on a top face), which the
+        evaluation always uses.
+      w_rim: penalty per foot on a rim (``off_top_margin``) per action.
     """
 
     ratio: float = 0.9
@@ -157,7 +187,9 @@ class EnvConfig:
     w_success: float = 10.0
     w_termination: float = 20.0
     w_torque: float = 2e-5
-    w_action_rate: float = 0.01
+    w_action_rate: float = 0.002
+    off_top_margin: float = 0.0
+    w_rim: float = 0.2
 
     def __post_init__(self):
         check(self)
@@ -181,6 +213,8 @@ def check(config: EnvConfig) -> EnvConfig:
                        f"{config.control_dt}")
     if not config.progress_speed_cap > 0:
         raise EnvError(f"progress_speed_cap must be positive, got {config.progress_speed_cap}")
+    if config.off_top_margin < 0:
+        raise EnvError(f"off_top_margin must be >= 0, got {config.off_top_margin}")
     if config.check_period < config.control_dt:
         raise EnvError(f"check_period {config.check_period} is shorter than control_dt")
     for f in dataclasses.fields(config):
@@ -287,7 +321,7 @@ class SteppingStones(brax_base.Env):
         }
         obs = self.observe(d, info, k_obs)
         zero = jnp.zeros((), jnp.float32)
-        metrics = {"success": zero, "failure": zero, "progress": zero, "on_goal": zero}
+        metrics = {k: zero for k in METRICS}
         return brax_base.State(pipeline_state=d, obs=obs, reward=zero, done=zero,
                                metrics=metrics, info=info)
 
@@ -316,8 +350,14 @@ class SteppingStones(brax_base.Env):
         feet = self.contact_points(d)
         touching = rollout_lib.geom_touching(robot, d, robot.ids.foot_geom)        # [4]
         under = terrain_lib.stone_under(terrain, feet)                              # [4]
-        on_top = terrain_lib.on_stones(terrain, under, feet, self.verify_config.top_tolerance)
-        off_top = touching & ~on_top
+        tol = self.verify_config.top_tolerance
+        on_top = terrain_lib.on_stones(terrain, under, feet, tol)
+        if cfg.off_top_margin > 0:        # the top faces widened by the margin: their rims
+            wide = terrain.replace(sides=terrain.sides + 2 * cfg.off_top_margin)
+            on_rim = touching & ~on_top & terrain_lib.on_stones(wide, under, feet, tol)
+        else:
+            on_rim = jnp.zeros_like(on_top)
+        off_top = touching & ~on_top & ~on_rim
         stand_z = terrain.centers[under, 2].mean()
         fallen = rollout_lib.is_fallen(self.rollout_config, d.qpos[:3], d.qpos[3:7], stand_z)
         failure = jnp.any(collision) | fallen | ~finite | jnp.any(off_top)
@@ -336,19 +376,28 @@ class SteppingStones(brax_base.Env):
         on_goal = terrain_lib.on_stones(terrain, terrain.goal, feet,
                                         self.verify_config.top_tolerance) & touching
         f = lambda b: b.astype(jnp.float32)                                         # noqa: E731
-        reward = (cfg.w_progress * jnp.minimum(progress / cfg.control_dt, cfg.progress_speed_cap)
-                  + cfg.w_goal * f(on_goal).mean()
-                  + cfg.w_success * f(success)
-                  - cfg.w_termination * f(failure)
-                  - cfg.w_torque * tau2.mean()
-                  - cfg.w_action_rate * jnp.sum((action - info["last_action"]) ** 2))
+        terms = {
+            "reward_progress": cfg.w_progress * jnp.minimum(progress / cfg.control_dt,
+                                                            cfg.progress_speed_cap),
+            "reward_goal": cfg.w_goal * f(on_goal).mean(),
+            "reward_success": cfg.w_success * f(success),
+            "reward_termination": -cfg.w_termination * f(failure),
+            "reward_torque": -cfg.w_torque * tau2.mean(),
+            "reward_action_rate": -cfg.w_action_rate * jnp.sum((action - info["last_action"])
+                                                               ** 2),
+            "reward_rim": -cfg.w_rim * jnp.sum(f(on_rim)),
+        }
+        terms = {k: rollout_lib.sanitize(v) for k, v in terms.items()}
+        reward = sum(terms.values())
         key, k_obs = jax.random.split(info["key"])
         info = {**info, "key": key, "torques": buffer, "last_action": action, "t": t,
                 "distance": distance, "check_feet": ring_feet, "check_ok": ring_ok,
                 "success": f(success)}
         obs = self.observe(d, info, k_obs)
         metrics = {"success": f(success), "failure": f(failure), "progress": progress,
-                   "on_goal": f(on_goal).mean()}
+                   "on_goal": f(on_goal).mean(), "fail_collision": f(jnp.any(collision)),
+                   "fail_fallen": f(fallen), "fail_off_top": f(jnp.any(off_top)),
+                   "fail_nonfinite": f(~finite), **terms}
         done = f(success | failure)
         return state.replace(pipeline_state=d, obs=obs, reward=rollout_lib.sanitize(reward),
                              done=done, metrics=metrics, info=info)

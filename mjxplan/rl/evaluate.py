@@ -108,8 +108,9 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
     policy, meta = train_lib.load_policy(policy_dir, deterministic=True)
     plant_lib.check_kind(plant)
     label = label or Path(policy_dir).resolve().name
+    # Verification's foot rule whatever the training's (off_top_margin 0: no rim allowance).
     env_config = dataclasses.replace(env_lib.EnvConfig(**meta["env"]), plant=plant,
-                                     layout="experiments")
+                                     layout="experiments", off_top_margin=0.0)
     env = env_lib.SteppingStones(env_config)
     length = episode_length or int(meta["ppo"]["episode_length"])
     setting = records.Setting(gait, 0.0, METHOD, False, plant=plant, plants=1, plant_quorum=1,

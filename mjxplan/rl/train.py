@@ -27,9 +27,11 @@ match); ``metrics.json`` lists the stages.
 
 Outputs in ``DIR``: ``checkpoints/`` (Orbax), ``metrics.json`` (rewritten after every chunk:
 environment steps, training wall time with compilation apart, machine, the learning curve per
-chunk: mean episode return, success rate, episodes ended, losses; the stages),
-``learning_curve.png`` (matplotlib, optional; also drawn by a rerun with nothing to do).
-Progress: one line per chunk.
+chunk: mean episode return, success and failure rates, episodes ended, losses, and of the
+ended episodes the rate of each failure cause, the mean progress toward the goal and each reward
+term's mean per action: ``episode_means``; the stages), ``learning_curve.png`` (matplotlib,
+optional; also drawn by a rerun with nothing to do). Progress: one line per chunk, with the
+failure rate and its causes.
 
 Shape legend: ``B`` environments (``num_envs``), ``U`` unroll length, ``O`` observation size.
 """
@@ -63,6 +65,11 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax.training.acme import running_statistics, specs
     from brax.training.agents.ppo import losses as ppo_losses
     from brax.training.agents.ppo import networks as ppo_networks
+
+#: The environment's ``metrics`` summed over a chunk's ended episodes (``episode_means``).
+SUMMED_METRICS = ("progress", *(f"fail_{c}" for c in env_lib.FAILURE_CAUSES),
+                  *(f"reward_{t}" for t in env_lib.REWARD_TERMS))
+
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
@@ -207,7 +214,7 @@ class Trainer:
       chunk: ``chunk(TrainingState, env State [B]) -> (TrainingState, env State, stats)``
         (jitted): ``steps_per_chunk`` training steps; ``stats``: losses (means) and episode
         counts (ended, successes, failures, summed returns and lengths of the episodes that
-        ended).
+        ended, and their ``SUMMED_METRICS`` as ``NAME_sum``).
       compiled: the chunk compiled ahead of time, once per process (``train``).
     """
 
@@ -287,6 +294,7 @@ def trainer(env_config: env_lib.EnvConfig, ppo: PPOConfig) -> Trainer:
                  "failures": (w * em["failure"]).sum(),
                  "return_sum": (w * em["sum_reward"]).sum(),
                  "length_sum": (w * em["length"]).sum(),
+                 **{f"{k}_sum": (w * em[k]).sum() for k in SUMMED_METRICS},
                  "reward_mean": data.reward.mean(),
                  **{k: v.mean() for k, v in metrics.items()}}
         ts = ts.replace(params=params, optimizer_state=opt_state, normalizer_params=normalizer,
@@ -296,7 +304,8 @@ def trainer(env_config: env_lib.EnvConfig, ppo: PPOConfig) -> Trainer:
     def chunk(ts, state):
         (ts, state), stats = jax.lax.scan(training_step, (ts, state), None,
                                           length=ppo.steps_per_chunk)
-        summed = ("episodes", "successes", "failures", "return_sum", "length_sum")
+        summed = ("episodes", "successes", "failures", "return_sum", "length_sum",
+                  *(f"{k}_sum" for k in SUMMED_METRICS))
         return ts, state, {k: v.sum() if k in summed else v.mean() for k, v in stats.items()}
 
     return Trainer(env=env, training_env=train_env, networks=net, init=jax.jit(init),
@@ -436,7 +445,7 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
             ("success_rate", "successes"), ("failure_rate", "failures"),
             ("mean_return", "return_sum"), ("mean_length", "length_sum"))}
         row = {"env_steps": env_steps, "train_seconds": wall + this_wall, "episodes": n,
-               **here, **per,
+               **here, **per, **episode_means(stats),
                **{k: stats[k] for k in ("reward_mean", "total_loss", "policy_loss", "v_loss",
                                         "entropy_loss") if k in stats}}
         history.append(row)
@@ -449,10 +458,34 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
         succ = "-" if row["success_rate"] is None else f"{100 * row['success_rate']:.1f} %"
         progress(f"env steps {env_steps:,}/{steps:,} | {ppo.env_steps_per_chunk / dt:,.0f} "
                  f"steps/s | episodes {int(n)} | return {ret} | success {succ} | "
-                 f"reward/step {row['reward_mean']:.3f} | checkpoint saved")
+                 f"{failure_line(row)} | reward/step {row['reward_mean']:.3f} | "
+                 f"checkpoint saved")
     if plot:
         _plot(out, doc, progress)
     return RunResult(env_steps, chunks, resumed, compile_s, this_wall, doc)
+
+
+def episode_means(stats: dict) -> dict:
+    """A chunk's per-episode figures of its ended episodes (None without any): the rates of
+    each failure cause (``fail_CAUSE_rate``: episodes that ended with it / episodes ended),
+    the mean progress toward the goal (``mean_progress``, m) and each reward term's mean per
+    action (``reward_TERM_per_action``: summed over the episodes / their actions)."""
+    n, length = stats["episodes"], stats["length_sum"]
+    row = {f"fail_{c}_rate": stats[f"fail_{c}_sum"] / n if n else None
+           for c in env_lib.FAILURE_CAUSES}
+    row["mean_progress"] = stats["progress_sum"] / n if n else None
+    row.update({f"reward_{t}_per_action": stats[f"reward_{t}_sum"] / length if length else None
+                for t in env_lib.REWARD_TERMS})
+    return row
+
+
+def failure_line(row: dict) -> str:
+    """The progress line's failures: rate and causes (percent of the episodes ended)."""
+    if row.get("failure_rate") is None:
+        return "failure -"
+    causes = ", ".join(f"{c.replace('_', '-')} {100 * row[f'fail_{c}_rate']:.0f}"
+                       for c in env_lib.FAILURE_CAUSES if row.get(f"fail_{c}_rate") is not None)
+    return f"failure {100 * row['failure_rate']:.1f} % ({causes})"
 
 
 def _ran_on(meta: dict | None = None) -> dict[str, str]:
