@@ -206,10 +206,10 @@ robust_search)
     for step in ${RS_STEPS:-dyn single kin}; do
       v=$g:0.5:${step/single/dyn}:adjust:0.2:0.4:paper:${RS_K:-16q12}
       if [ $step = single ]; then
-        timeout $(left) python3 -m benchmarks.search --out $R/rs1$RS_TAG --seeds 0-9 --batch-envs 1 \
+        timeout -k 20 $(left) python3 -m benchmarks.search --out $R/rs1$RS_TAG --seeds 0-9 --batch-envs 1 \
           --variants $v $RS_ARGS > $R/rsearch_${g}_single$RS_TAG.txt 2>&1
       else
-        timeout $(left) python3 -m benchmarks.search --out $R/rs$RS_TAG --seeds 0-99 --variants $v \
+        timeout -k 20 $(left) python3 -m benchmarks.search --out $R/rs$RS_TAG --seeds 0-99 --variants $v \
           $RS_ARGS > $R/rsearch_${g}_$step$RS_TAG.txt 2>&1
       fi
       pack

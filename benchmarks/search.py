@@ -124,6 +124,8 @@ def main(argv=None) -> None:
                                      args.max_rollouts, args.max_iterations,
                                      args.max_idle_iterations)
         except (Stopped, KeyboardInterrupt) as e:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)      # a second one: write the table
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
             wanted = set(seeds)
             res = [r for r in records.records(out / "results.csv") if r.env_seed in wanted]
             run_s = math.nan

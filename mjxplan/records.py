@@ -2,9 +2,9 @@
 
 A ``SearchRecord`` is one search: its setting (gait, stone size, method, adjustment, heuristic
 weights, the plant it was verified on, robust verification's plants and quorum, the kinematic
-envelope), its outcome (success, iterations, the first candidate's iteration, verification rollouts and calls, wall time,
-contact error, the fraction of its plants the plan succeeded on, the stone plan) and where it
-ran (device, commit). Records are rows of a CSV with the
+envelope), its outcome (success, iterations, the first candidate's iteration, verification
+rollouts and calls, wall time, contact error, the fraction of its plants the plan succeeded
+on, the stone plan) and where it ran (device, commit). Records are rows of a CSV with the
 header ``FIELDS``; ``append`` writes one under an exclusive lock, so several processes may fill
 one file, and ``done_keys`` gives what a rerun skips (the resume key ``key``). A search that ran
 twice (overlapping processes) counts once: ``unique`` keeps the first.

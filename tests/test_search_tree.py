@@ -180,3 +180,65 @@ def test_pauses_leave_the_search_as_it_is():
         np.testing.assert_array_equal(paused.plan, plain.plan)
     first = paused.first_candidate_iteration
     assert seen[:first // 16] == [0] * (first // 16)       # one per 16 idle iterations
+
+
+# ------------------------------------------------------------------------------------------
+# Lock-step scheduling (``Planner.search_many``) with scripted searches and a fake call.
+
+
+class _FakeArray:
+    """A device result that becomes ready after ``polls`` calls of ``is_ready``."""
+
+    def __init__(self, values, polls, flight):
+        self.values, self.polls, self.flight = np.asarray(values), polls, flight
+
+    def is_ready(self):
+        self.polls -= 1
+        self.flight[0] = self.polls > 0
+        return not self.flight[0]
+
+    def __array__(self, dtype=None, copy=None):
+        self.flight[0] = False
+        return self.values
+
+
+def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
+    """Random scripts of pauses and verification requests: every search runs its whole script,
+    each reply reaches the search whose candidates it carries (never a paused one), the results
+    come back in order, and paused searches run while a call is in flight."""
+    rng = np.random.default_rng(0)
+    k, flight, resumed_in_flight = 2, [False], []
+    scripts = [list(rng.choice(["pause", "request"], size=rng.integers(0, 7), p=[0.6, 0.4]))
+               for _ in range(9)]
+    done = []
+
+    def fake_steps(terrain, config, pauses=False):
+        i = int(terrain["id"][0])
+        assert pauses
+        for kind in scripts[i]:
+            if kind == "pause":
+                got = yield None
+                assert got is None
+                resumed_in_flight.append(flight[0])
+            else:
+                got = yield tree.VerifyRequest(np.full((k, 1, 4, 3), float(i)), 1)
+                assert got is not None and np.all(got["id"] == i)
+        done.append(i)
+        return tree.SearchResult(True, None, None, len(scripts[i]), 0, 0, 0.0, 0.0, 0)
+
+    def fake_call(tb, plans, n):
+        assert plans.shape[0] == len(tb["id"])
+        return {"id": _FakeArray(plans[:, 0, 0, 0], int(rng.integers(1, 4)), flight)}
+
+    planner = Planner.__new__(Planner)
+    planner.config = PlannerConfig(max_candidates=k)
+    planner.compile_many = lambda *a, **kw: 0.0
+    planner.steps = fake_steps
+    planner._verify_many = {1: fake_call, 4: fake_call}
+    terrains = [{"id": np.array([i])} for i in range(len(scripts))]
+    seen = []
+    results = planner.search_many(terrains, SearchConfig(method="kin"),
+                                  on_result=lambda i, r: seen.append(i))
+    assert sorted(done) == sorted(seen) == list(range(len(scripts)))
+    assert [r.iterations for r in results] == [len(s) for s in scripts]
+    assert any(resumed_in_flight)

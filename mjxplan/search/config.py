@@ -89,8 +89,7 @@ class SearchConfig:
       max_idle_iterations: the search ends, unsolved, once this many iterations in a row have
         produced no new candidate plan (counted from the start or the last new candidate;
         None: no such budget, the paper's setting). Searches that find no candidate at all
-        otherwise run all ``max_iterations``; in lock step their tree search holds up the
-        batched verification of the others (not in the paper).
+        otherwise run all ``max_iterations`` (not in the paper).
       ucb_c: UCB exploration constant.
       n_sim: greedy simulation steps (see mjxplan.search.tree for why 5).
       t_feasible: pruning threshold on the feasibility score sigmoid(logit / 5) (None: the

@@ -119,7 +119,7 @@ class Planner:
         t0 = time.perf_counter()
         if num_envs not in self._verify_many:
             self._verify_many[num_envs] = self._compiled_verify(terrain, num_envs)
-        self._prepare(terrain, configs)
+        self._prepare(terrain, configs, lock_step=True)
         return self._timed(t0)
 
     def compile_lock_step(self, terrain: terrain_lib.Terrain, num_envs: int,
@@ -136,18 +136,23 @@ class Planner:
         return self._start_ready and (not any(c.scores for c in configs) or (
             self._scorer is not None and self._scorer.ready(_score_sizes(configs))))
 
-    def _prepare(self, terrain: terrain_lib.Terrain, configs: Sequence[SearchConfig]) -> None:
-        """The start pose's compilation and, for configs with learned scoring, the scorer."""
+    def _prepare(self, terrain: terrain_lib.Terrain, configs: Sequence[SearchConfig],
+                 lock_step: bool = False) -> None:
+        """The start pose's compilation and, for configs with learned scoring, the scorer
+        (built for the first searches compiled: on the host CPU for lock step on an
+        accelerator, else on the default device)."""
         if not self._start_ready:
             self.start_state(terrain)
             self._start_ready = True
         if any(c.scores for c in configs):
             if self._scorer is None:
                 self.load_networks(configs)
-                # On an accelerator the scoring runs on the host CPU: there it does not queue
-                # behind a batched verification call on the device, which the tree search
-                # of other searches overlaps in lock step (search_many).
-                host = None if jax.default_backend() == "cpu" else jax.devices("cpu")[0]
+                # In lock step on an accelerator the scoring runs on the host CPU: there it
+                # does not queue behind the batched verification call on the device, which
+                # the tree search of other searches overlaps (search_many). This process's
+                # own CPU: under jax.distributed jax.devices("cpu") lists every process's.
+                host = (jax.local_devices(backend="cpu")[0]
+                        if lock_step and jax.default_backend() != "cpu" else None)
                 self._scorer = scoring.Scorer(self.robot, self.classifier, self.predictor,
                                               host)
             self._scorer.compile(_score_sizes(configs))
@@ -264,8 +269,9 @@ class Planner:
 
         Returns:
           The results in the order of ``terrains``. A result's wall time is its own search
-          time plus the whole duration of every verification call it took part in
-          (compilation apart).
+          time plus the whole duration of every verification call it took part in, from its
+          dispatch to its results on the host (which may include one chunk of another
+          search's tree search; compilation apart).
         """
         if isinstance(configs, SearchConfig):
             configs = [configs] * len(terrains)

@@ -293,6 +293,8 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
       reachable: whether the goal is kinematically reachable (asked once, see the module
         docstring).
       max_transitions, max_candidates: the verification call's shape (``PlannerConfig``).
+      pauses: also yield None (to be sent None) every ``iterations_per_round`` iterations
+        without a pending candidate.
     """
     cfg = config
     nodes = [root]
