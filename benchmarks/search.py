@@ -66,8 +66,12 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     planner = search_lib.Planner(pc)
     terrains = [terrain_lib.from_seed(s, setting.size_ratio) for s in todo]
     t0 = time.perf_counter()
-    planner.search_all(terrains, config, batching.batch_envs,
-                       lambda i, r: records.append(csv_path, setting.record(r, todo[i])))
+    try:
+        planner.search_all(terrains, config, batching.batch_envs,
+                           lambda i, r: records.append(csv_path, setting.record(r, todo[i])))
+    finally:
+        if planner.lock_step_stats["calls"]:
+            print(f"{text}: lock-step verification calls {planner.lock_step_stats}", flush=True)
     seconds = time.perf_counter() - t0 - planner.compile_seconds
     wanted = {setting.key(s) for s in seeds}
     return [r for r in records.records(csv_path) if r.key() in wanted], seconds

@@ -235,6 +235,8 @@ def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
     planner.compile_many = lambda *a, **kw: 0.0
     planner.steps = fake_steps
     planner._verify_many = {1: fake_call, 4: fake_call}
+    planner.lock_step_stats = {"calls": 0, "call_s": 0.0, "dispatch_s": 0.0,
+                               "overlapped_chunks": 0}
     terrains = [{"id": np.array([i])} for i in range(len(scripts))]
     seen = []
     results = planner.search_many(terrains, SearchConfig(method="kin"),
@@ -242,3 +244,5 @@ def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
     assert sorted(done) == sorted(seen) == list(range(len(scripts)))
     assert [r.iterations for r in results] == [len(s) for s in scripts]
     assert any(resumed_in_flight)
+    stats = planner.lock_step_stats
+    assert stats["overlapped_chunks"] == sum(resumed_in_flight) > 0 and stats["calls"] > 0

@@ -63,6 +63,11 @@ class Planner:
         self._verify_many: dict[int, Callable] = {}   # E -> the same over E terrains x K plans
         self._scorer: scoring.Scorer | None = None
         self._start_ready = False
+        #: search_many's verification calls: count, seconds from dispatch to results, seconds
+        #: until the dispatch returned (the rest could overlap), chunks of paused searches run
+        #: while a call was in flight
+        self.lock_step_stats = {"calls": 0, "call_s": 0.0, "dispatch_s": 0.0,
+                                "overlapped_chunks": 0}
         self._start_qpos = jax.jit(lambda t: terrain_lib.start_qpos(self.robot, t)[0])
 
     # -- compilation ------------------------------------------------------------------------
@@ -338,10 +343,15 @@ class Planner:
             requests.clear()
             t0 = time.perf_counter()
             call = self._verify_many[size](tb, plans, n)          # dispatched, not awaited
+            stats = self.lock_step_stats
+            stats["dispatch_s"] += time.perf_counter() - t0
             while due and not all(x.is_ready() for x in jax.tree.leaves(call)):
                 advance(due.pop(0), None)
+                stats["overlapped_chunks"] += 1
             v = jax.tree.map(np.asarray, call)
             dt = time.perf_counter() - t0
+            stats["calls"] += 1
+            stats["call_s"] += dt
             for i in due:
                 advance(i, None)
             for slot, i in enumerate(order):
