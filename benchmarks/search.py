@@ -34,9 +34,12 @@ from mjxplan import terrain as terrain_lib
 def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                 max_candidates: int | None, max_rollouts: int | None = None,
                 max_iterations: int | None = None,
-                max_idle_iterations: int | None = None) -> tuple[list[records.SearchRecord], float]:
+                max_idle_iterations: int | None = None
+                ) -> tuple[list[records.SearchRecord], float, str]:
     """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
-    variant's records over ``seeds`` and this process's search time (compilation apart)."""
+    variant's records over ``seeds``, this process's search time (compilation apart; NaN when
+    stopped) and why it stopped early ("" when it did not: a SIGTERM, ``Stopped``, or Ctrl-C
+    ends it with the records its CSV holds so far)."""
     parts = text.split(":")
     if not 6 <= len(parts) <= 10:
         raise SystemExit(f"error: variant {text!r} is not gait:ratio:method:adjust|noadjust:"
@@ -65,16 +68,19 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     todo = [s for s in seeds if setting.key(s) not in done]
     planner = search_lib.Planner(pc)
     terrains = [terrain_lib.from_seed(s, setting.size_ratio) for s in todo]
-    t0 = time.perf_counter()
+    t0, stopped = time.perf_counter(), ""
     try:
         planner.search_all(terrains, config, batching.batch_envs,
                            lambda i, r: records.append(csv_path, setting.record(r, todo[i])))
-    finally:
-        if planner.lock_step_stats["calls"]:
-            print(f"{text}: lock-step verification calls {planner.lock_step_stats}", flush=True)
-    seconds = time.perf_counter() - t0 - planner.compile_seconds
+    except (Stopped, KeyboardInterrupt) as e:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)      # a second one: write the table
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        stopped = f"{type(e).__name__} {e}"
+    if planner.lock_step_stats["calls"]:
+        print(f"{text}: lock-step verification calls {planner.lock_step_stats}", flush=True)
+    seconds = math.nan if stopped else time.perf_counter() - t0 - planner.compile_seconds
     wanted = {setting.key(s) for s in seeds}
-    return [r for r in records.records(csv_path) if r.key() in wanted], seconds
+    return [r for r in records.records(csv_path) if r.key() in wanted], seconds, stopped
 
 
 class Stopped(Exception):
@@ -122,20 +128,12 @@ def main(argv=None) -> None:
     signal.signal(signal.SIGTERM, _stop)
     for text in args.variants:
         t0 = time.perf_counter()
-        out = Path(args.out) / text.replace(":", "_")
-        try:
-            res, run_s = run_variant(text, seeds, out, args.batch_envs, args.max_candidates,
-                                     args.max_rollouts, args.max_iterations,
-                                     args.max_idle_iterations)
-        except (Stopped, KeyboardInterrupt) as e:
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)      # a second one: write the table
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            wanted = set(seeds)
-            res = [r for r in records.records(out / "results.csv") if r.env_seed in wanted]
-            run_s = math.nan
-            stopped = (f"STOPPED ({type(e).__name__} {e}) during {text}: its row holds the "
-                       f"{len(res)} of {len(seeds)} seeds its CSV has (partial), later "
-                       "variants did not run; ")
+        res, run_s, why = run_variant(text, seeds, Path(args.out) / text.replace(":", "_"),
+                                      args.batch_envs, args.max_candidates, args.max_rollouts,
+                                      args.max_iterations, args.max_idle_iterations)
+        if why:
+            stopped = (f"STOPPED ({why}) during {text}: its row holds the {len(res)} of "
+                       f"{len(seeds)} seeds its CSV has (partial), later variants did not run; ")
         rows.append(summary_row(text, res, run_s, time.perf_counter() - t0))
         print(rows[-1], flush=True)
         if stopped:

@@ -373,8 +373,7 @@ class SteppingStones(brax_base.Env):
         # Rewards.
         distance = jnp.linalg.norm(d.qpos[:2] - self.goal_base_xy(terrain))
         progress = info["distance"] - distance
-        on_goal = terrain_lib.on_stones(terrain, terrain.goal, feet,
-                                        self.verify_config.top_tolerance) & touching
+        on_goal = terrain_lib.on_stones(terrain, terrain.goal, feet, tol) & touching
         f = lambda b: b.astype(jnp.float32)                                         # noqa: E731
         terms = {
             "reward_progress": cfg.w_progress * jnp.minimum(progress / cfg.control_dt,
