@@ -114,11 +114,12 @@ def main(argv=None) -> None:
     p.add_argument("--variants", nargs="+", default=["jump:0.5:dyn:adjust:0.2:0.4"])
     p.add_argument("--batch-envs", type=int, default=None)
     p.add_argument("--max-candidates", type=int, default=None)
-    p.add_argument("--max-rollouts", type=int, default=None,
+    p.add_argument("--max-rollouts", type=cli.integer("--max-rollouts", True), default=None,
                    help="verification budget per search (default: none, the paper's setting)")
-    p.add_argument("--max-iterations", type=int, default=None,
+    p.add_argument("--max-iterations", type=cli.integer("--max-iterations", True), default=None,
                    help="iteration budget per search (default: SearchConfig's)")
-    p.add_argument("--max-idle-iterations", type=int, default=None,
+    p.add_argument("--max-idle-iterations", type=cli.integer("--max-idle-iterations", True),
+                   default=None,
                    help="a search ends after this many iterations without a new candidate "
                         "(default: none, the paper's setting)")
     p.add_argument("--out", default="search_bench")
