@@ -11,7 +11,8 @@ A variant is ``gait:ratio:method:adjust|noadjust:alpha:beta[:kinematics[:K[:plan
 accelerator; the nominal plant; the randomized network set), e.g. ``jump:0.5:dyn:adjust:0.2:0.4:paper:8``. Per-seed rows go to
 ``--out/VARIANT/results.csv`` (``mjxplan.records``, the search CLI's schema: a rerun skips
 finished seeds, and the table is computed from the CSV, so it covers resumed runs too, except
-"run s", the last process's search time). Batching follows ``cli.default_batching``, as in the
+"run s", the last process's search time; ``VARIANT/budget.json`` keeps the search budgets, and
+resuming under others is an error). Batching follows ``cli.default_batching``, as in the
 search CLI. A run stopped by SIGTERM or Ctrl-C (``timeout`` at a device call's deadline) still
 appends its table, the stopped variant's row from the seeds its CSV holds, marked partial.
 """
@@ -19,6 +20,7 @@ appends its table, the stopped variant's row from the seeds its CSV holds, marke
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import signal
 import statistics
@@ -63,6 +65,7 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                                      kinematics=kinematics, **budget)
     setting = records.Setting(gait, float(ratio), method, pc.adjust, config.alpha, config.beta,
                               pc.plant, pc.plants, pc.quorum, config.kinematics_name, pc.networks)
+    check_budget(out, budget)
     csv_path = out / "results.csv"
     done = records.done_keys(csv_path)
     todo = [s for s in seeds if setting.key(s) not in done]
@@ -81,6 +84,29 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     seconds = math.nan if stopped else time.perf_counter() - t0 - planner.compile_seconds
     wanted = {setting.key(s) for s in seeds}
     return [r for r in records.records(csv_path) if r.key() in wanted], seconds, stopped
+
+
+def check_budget(out: Path, budget: dict[str, int]) -> None:
+    """Refuses to resume ``out`` under other search budgets than its rows had.
+
+    The budgets (``max_rollouts``, ``max_iterations``, ``max_idle_iterations``; absent: the
+    default) are not part of a record's resume key, so ``out/budget.json`` states them: it is
+    written by the first run into ``out`` and a later run with other budgets is a one-line
+    error (SystemExit) naming another ``--out``. A directory filled before the file existed
+    takes the first budget that resumes it."""
+    path = out / "budget.json"
+    if path.exists():
+        try:
+            held = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"error: {path} is unreadable ({e}); remove it or use another --out")
+        if held != budget:
+            def say(b): return ", ".join(f"{k} {v}" for k, v in sorted(b.items())) or "defaults"
+            raise SystemExit(f"error: {out} holds searches of budget ({say(held)}), not "
+                             f"({say(budget)}); use another --out")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(budget, sort_keys=True) + "\n")
 
 
 class Stopped(Exception):
