@@ -20,6 +20,7 @@ appends its table, the stopped variant's row from the seeds its CSV holds, marke
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import signal
@@ -33,15 +34,31 @@ from mjxplan import search as search_lib
 from mjxplan import terrain as terrain_lib
 
 
-def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
-                max_candidates: int | None, max_rollouts: int | None = None,
-                max_iterations: int | None = None,
-                max_idle_iterations: int | None = None
-                ) -> tuple[list[records.SearchRecord], float, str]:
-    """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
-    variant's records over ``seeds``, this process's search time (compilation apart; NaN when
-    stopped) and why it stopped early ("" when it did not: a SIGTERM, ``Stopped``, or Ctrl-C
-    ends it with the records its CSV holds so far)."""
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """What a variant's text stands for (``parse_variant``).
+
+    Attributes:
+      planner: the planner's settings (with the batching's candidates and plants).
+      search: the search settings (with the budgets given).
+      setting: the records' description of it (``records.Setting``).
+      batching: ``cli.default_batching`` for the searches asked for.
+      budget: the budgets given (``max_rollouts``, ...; those left at their default absent).
+    """
+
+    planner: search_lib.PlannerConfig
+    search: search_lib.SearchConfig
+    setting: records.Setting
+    batching: cli.Batching
+    budget: dict[str, int]
+
+
+def parse_variant(text: str, num_searches: int, batch_envs: int | None,
+                  max_candidates: int | None, max_rollouts: int | None = None,
+                  max_iterations: int | None = None,
+                  max_idle_iterations: int | None = None) -> Variant:
+    """The configs of variant ``text`` (the module docstring's form) for ``num_searches``
+    searches; a malformed text is a one-line SystemExit."""
     parts = text.split(":")
     if not 6 <= len(parts) <= 10:
         raise SystemExit(f"error: variant {text!r} is not gait:ratio:method:adjust|noadjust:"
@@ -54,7 +71,7 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     quorum = int(q_text) if q_text else None
     plant = parts[8] if len(parts) > 8 else "nominal"
     nets = parts[9] if len(parts) > 9 else "randomized"
-    batching = cli.default_batching(len(seeds), batch_envs, max_candidates, plants=k)
+    batching = cli.default_batching(num_searches, batch_envs, max_candidates, plants=k)
     pc = search_lib.PlannerConfig(gait=gait, adjust=adjust == "adjust",
                                   max_candidates=batching.max_candidates, plant=plant,
                                   plants=batching.plants, plant_quorum=quorum, networks=nets)
@@ -65,6 +82,22 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                                      kinematics=kinematics, **budget)
     setting = records.Setting(gait, float(ratio), method, pc.adjust, config.alpha, config.beta,
                               pc.plant, pc.plants, pc.quorum, config.kinematics_name, pc.networks)
+    return Variant(pc, config, setting, batching, budget)
+
+
+def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
+                max_candidates: int | None, max_rollouts: int | None = None,
+                max_iterations: int | None = None,
+                max_idle_iterations: int | None = None
+                ) -> tuple[list[records.SearchRecord], float, str]:
+    """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
+    variant's records over ``seeds``, this process's search time (compilation apart; NaN when
+    stopped) and why it stopped early ("" when it did not: a SIGTERM, ``Stopped``, or Ctrl-C
+    ends it with the records its CSV holds so far)."""
+    var = parse_variant(text, len(seeds), batch_envs, max_candidates, max_rollouts,
+                        max_iterations, max_idle_iterations)
+    pc, config, setting, batching, budget = (var.planner, var.search, var.setting,
+                                             var.batching, var.budget)
     check_budget(out, budget)
     csv_path = out / "results.csv"
     done = records.done_keys(csv_path)

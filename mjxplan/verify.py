@@ -32,6 +32,12 @@ paper envelope, seeds 0-3) no search found a plan that passed all 8 plants withi
 candidates, and of the 17 plans found on the nominal plant alone (seeds 0-19) one passed all 8
 plants, 7 at least 6 (5.2 on average); a quorum of 6 of 8 finds plans (README, results).
 
+Why a plan failed (``failure_cause``): the first rule of the plan success test it broke, as
+an index into ``CAUSES``, and the transition where it broke, derived from the ``Verification``'s
+fields alone (jit- and vmap-able); ``robust`` keeps it per plant (``plant_cause``,
+``plant_transition``) when given the settings, so a search can count why it rejected its
+candidates (``search.SearchResult.rejection_causes``).
+
 ``make_verify_fn`` builds the jitted, vmapped batch of it (plans on one terrain, or one terrain
 per plan); callers that verify many times (the planner, the benchmarks) build it once and keep
 it. ``verify`` is the one-call convenience: it builds and compiles a fresh function each call.
@@ -113,6 +119,10 @@ class Verification:
       transitions: the per-transition records (``rollout.Transitions`` [T]).
       plant_success: [] the fraction of the plants the plan was verified on that it
         succeeded on (``robust``; 1 or 0 for one plant).
+      plant_cause: [k] int32 ``failure_cause`` code of the plan on each of its k plants
+        (``robust`` with the settings, else None).
+      plant_transition: [k] int32 the transition where that rule first broke, -1 where none
+        did (``failure_cause``; with ``plant_cause``, else None).
     """
 
     success: jax.Array
@@ -121,6 +131,8 @@ class Verification:
     contact_error: jax.Array
     transitions: rollout_lib.Transitions
     plant_success: jax.Array | None = None
+    plant_cause: jax.Array | None = None
+    plant_transition: jax.Array | None = None
 
 
 def verify_one(robot: Robot, config: VerifyConfig, params: ctrl.ControllerParams,
@@ -195,6 +207,75 @@ def plan_outcome(config: VerifyConfig, terrain: Terrain,
                         plant_success=success.astype(jnp.float32))
 
 
+#: ``failure_cause``'s codes: index i names code i. In rule order: a transition's own rules
+#: (``rollout.transition_outcome``; "contact_error": a foot farther than ``e_max`` from its
+#: target in 3-D; "slip": a foot slipping more than ``max_slip``), then "off_top" (a foot not on
+#: the top face of its target's stone, ``Verification.landed``), then after the last transition
+#: "settle" (a collision, fall or NaN during the settle cycles) and "goal_not_held"; "other" is
+#: a failure none of them explains.
+CAUSES = ("ok", "collision", "fall", "nonfinite", "contact_error", "slip", "off_top", "settle",
+          "goal_not_held", "other")
+_CODE = {name: i for i, name in enumerate(CAUSES)}
+
+
+def failure_cause(config: VerifyConfig, v: Verification) -> tuple[jax.Array, jax.Array]:
+    """The first rule of the plan success test (``plan_outcome``) that ``v`` broke and where.
+
+    Pure and traceable (jit, vmap); ``v`` is one plant's outcome of one plan, or a batch of
+    them with leading dims ``[...]`` (``plan_outcome`` / ``make_verify_fn`` output, not
+    ``robust``'s verdicts, whose ``success`` is the quorum's; ``robust`` calls this on the
+    per-plant runs itself). Needs ``v.transitions`` with its settle records.
+
+    The transitions are scanned in order; at the first executed transition t that breaks a
+    rule, the code is the first of, in this order: "collision", "fall", "nonfinite" (during
+    its cycle; a fall or NaN persists, so t is where it began), "contact_error" (a foot's
+    achieved contact farther than ``config.rollout.e_max`` from its target in 3-D, recomputed
+    from ``achieved`` and ``targets``; the stored ``contact_error`` is horizontal), "slip" (a
+    foot moving more than ``config.rollout.max_slip`` from touch-down to its next lift-off, for
+    the last transition to the end of the settle period), "off_top" (``~landed[t]``). Several
+    rules may hold at t; only the first is reported. When no transition breaks one:
+    "settle" when a settle cycle was not clean (``transitions.settle_ok``: which of collision,
+    fall or NaN cannot be told apart from the stored fields, so they share one code; the
+    rollout fails the last transition for it), else "goal_not_held" (``~on_goal``: a foot left
+    its goal stone's top face during the settle checks, or the last footholds are not the
+    goal). "other" is a failed ``success`` that no rule above explains: a non-finite plan
+    target (the rollout's ``bad_plan``; the records hold the sanitized targets, so it cannot
+    be seen) or a threshold comparison that came out the other way at the last ulp; its
+    transition is the first executed one with ``~transitions.success``, else -1.
+
+    By construction the code is 0 ("ok") exactly where ``v.success``.
+
+    Returns:
+      (cause [...] int32, an index into ``CAUSES``; transition [...] int32, the first failing
+      transition, -1 when ok or for "settle" and "goal_not_held").
+    """
+    tr, rc = v.transitions, config.rollout
+    if tr is None or tr.settle_ok is None:
+        raise ValueError("failure_cause needs the per-plant transitions with their settle "
+                         "records (Verification.transitions.settle_ok)")
+    err_3d = jnp.linalg.norm(tr.achieved - tr.targets, axis=-1)                # [..., T, 4]
+    rules = jnp.stack([tr.collision, tr.fallen, tr.nonfinite,
+                       jnp.any(err_3d > rc.e_max, axis=-1),
+                       jnp.any(tr.slip > rc.max_slip, axis=-1), ~v.landed], axis=-1)
+    rules = rules & tr.active[..., None]                                       # [..., T, 6]
+    broken = rules.any(-1)                                                     # [..., T]
+    t_first = jnp.argmax(broken, axis=-1)                                      # [...]
+    at_t = jnp.take_along_axis(rules, t_first[..., None, None], axis=-2)[..., 0, :]
+    rule_code = jnp.argmax(at_t, axis=-1) + _CODE["collision"]   # the 6 rules' codes in order
+    settle_bad = ~jnp.all(tr.settle_ok, axis=-1)
+    unexplained = tr.active & ~tr.success
+    code = jnp.where(broken.any(-1), rule_code,
+                     jnp.where(settle_bad, _CODE["settle"],
+                               jnp.where(~v.on_goal, _CODE["goal_not_held"], _CODE["other"])))
+    where = jnp.where(broken.any(-1), t_first,
+                      jnp.where(settle_bad | ~v.on_goal, -1,
+                                jnp.where(unexplained.any(-1),
+                                          jnp.argmax(unexplained, axis=-1), -1)))
+    ok = jnp.asarray(v.success, bool)
+    return (jnp.where(ok, _CODE["ok"], code).astype(jnp.int32),
+            jnp.where(ok, -1, where).astype(jnp.int32))
+
+
 #: The default quorum's share of the plants (``default_quorum``).
 QUORUM_FRACTION = 0.75
 
@@ -238,18 +319,24 @@ def verification_plants(robot: Robot, k: int, first: str = "nominal", seed: int 
 
 
 def robust(v: Verification, k: int, quorum: int | None = None,
-           require_first: bool = False) -> Verification:
+           require_first: bool = False, config: VerifyConfig | None = None) -> Verification:
     """Candidates' verdicts over their plants: ``v`` [C * k] holds candidate c's run on plant
     j at ``c * k + j``; the result [C] passes where at least ``quorum`` (default
     ``default_quorum(k)``) plants succeed, and with ``require_first`` the first plant among
     them; ``plant_success`` the fraction that did and every other field (records, contact
-    error) from the first plant's run."""
+    error) from the first plant's run. With ``config`` (the settings ``v`` was verified
+    under), also ``plant_cause`` and ``plant_transition`` [C, k]: ``failure_cause`` of each
+    run (it decides nothing)."""
     quorum = default_quorum(k) if quorum is None else quorum
     ok = v.success.reshape(-1, k)
+    causes = {}
+    if config is not None:
+        cause, where = failure_cause(config, v)
+        causes = dict(plant_cause=cause.reshape(-1, k), plant_transition=where.reshape(-1, k))
     first = jax.tree.map(lambda x: x.reshape((-1, k) + x.shape[1:])[:, 0], v)
     passed = ok.sum(-1) >= quorum
     return first.replace(success=passed & ok[:, 0] if require_first else passed,
-                         plant_success=ok.astype(jnp.float32).mean(-1))
+                         plant_success=ok.astype(jnp.float32).mean(-1), **causes)
 
 
 #: ``fn(params, terrain or terrains [B], plans [B, T, 4, 3], num_transitions [] int32,
@@ -301,7 +388,8 @@ def make_robust_verify_fn(robot: Robot, config: VerifyConfig, k: int, quorum: in
       ``fn(params, terrain(s), plans [C, T, 4, 3], num_transitions, plants [k], keys [k])``
       -> ``Verification`` [C]: every candidate rolled out on every plant (one batch of
       C * k), passing where ``quorum`` (default ``default_quorum(k)``) succeed, the first
-      plant among them with ``require_first``. ``plants``, ``keys``: e.g.
+      plant among them with ``require_first``, with each run's ``failure_cause``
+      (``plant_cause``, ``plant_transition`` [C, k]). ``plants``, ``keys``: e.g.
       ``verification_plants``.
     """
     fn = make_verify_fn(robot, config, residual_fn, batched_terrain, batched_plant=True)
@@ -312,7 +400,7 @@ def make_robust_verify_fn(robot: Robot, config: VerifyConfig, k: int, quorum: in
         rep = lambda x: jnp.repeat(x, k, axis=0)
         t = jax.tree.map(rep, terrain) if batched_terrain else terrain
         v = fn(params, t, rep(plans), num_transitions, jax.tree.map(tile, plants), tile(keys))
-        return robust(v, k, quorum, require_first)
+        return robust(v, k, quorum, require_first, config)
 
     return jax.jit(robust_fn)
 

@@ -52,7 +52,7 @@ import numpy as np
 
 from mjxplan.search.config import SearchConfig
 from mjxplan.search.kinematics import pad_plan
-from mjxplan.verify import Verification
+from mjxplan.verify import CAUSES, Verification
 
 
 @dataclasses.dataclass
@@ -156,6 +156,14 @@ class SearchResult:
         verification, ``PlannerConfig.plants``), NaN without a plan.
       first_candidate_iteration: the iteration that produced the first candidate plan, None
         when none did.
+      rejected_plant_causes: [R, k] int, for the R rejected candidates (in verification
+        order) on each of their k plants, the ``verify.failure_cause`` code (0 where the
+        candidate passed that plant; plant 0 the first, e.g. the nominal one); None when the
+        verification gave no causes (``Verification.plant_cause``) or nothing was rejected.
+        Recorded only: the search never reads it.
+      rejected_plant_transitions: [R, k] int the transition where that rule first broke (-1
+        where it passed, or for "settle" and "goal_not_held"; a candidate shorter than the
+        call's ``num_transitions`` stands on its goal stones in the transitions past its own).
     """
 
     success: bool
@@ -171,6 +179,39 @@ class SearchResult:
     verification: Any = None
     plant_success: float = float("nan")
     first_candidate_iteration: int | None = None
+    rejected_plant_causes: np.ndarray | None = None
+    rejected_plant_transitions: np.ndarray | None = None
+
+    @property
+    def rejection_causes(self) -> dict[str, int]:
+        """How often each ``verify.CAUSES`` name was the cause over the (rejected candidate,
+        plant) pairs, "ok" counting the plants they passed; names that never occurred are
+        left out (empty without ``rejected_plant_causes``)."""
+        if self.rejected_plant_causes is None:
+            return {}
+        codes, counts = np.unique(self.rejected_plant_causes, return_counts=True)
+        return {CAUSES[c]: int(n) for c, n in zip(codes.tolist(), counts.tolist())}
+
+    @property
+    def rejection_transitions(self) -> dict[int, int]:
+        """The first failing transition over the failed (rejected candidate, plant) pairs:
+        transition index (-1: the settle period or the goal check) -> pairs (empty without
+        ``rejected_plant_causes``)."""
+        if self.rejected_plant_causes is None:
+            return {}
+        failed = self.rejected_plant_transitions[self.rejected_plant_causes != 0]
+        t, counts = np.unique(failed, return_counts=True)
+        return {int(a): int(n) for a, n in zip(t.tolist(), counts.tolist())}
+
+    @property
+    def rejected_plants_passed(self) -> dict[int, int]:
+        """Histogram of the plants each rejected candidate passed: plants passed -> rejected
+        candidates (empty without ``rejected_plant_causes``)."""
+        if self.rejected_plant_causes is None:
+            return {}
+        passed, counts = np.unique((self.rejected_plant_causes == 0).sum(-1),
+                                   return_counts=True)
+        return {int(a): int(n) for a, n in zip(passed.tolist(), counts.tolist())}
 
 
 # --------------------------------------------------------------------------------------------
@@ -301,6 +342,7 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
     pending: list[tuple[int, tuple, float]] = []      # (leaf node, plan, h*)
     tried: set = set()
     stats = {"rollouts": 0, "calls": 0, "rejected": 0}
+    rejections: list[tuple[np.ndarray, np.ndarray]] = []   # per rejected: plant causes [k], where
     found = None
 
     def verify_pending():
@@ -324,6 +366,9 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
             elif not ok[k]:
                 stats["rejected"] += 1
                 backup(nodes, leaf, -hstar)
+                if v.plant_cause is not None:           # recorded for diagnosis only
+                    rejections.append((np.asarray(v.plant_cause)[k],
+                                       np.asarray(v.plant_transition)[k]))
         pending.clear()
 
     iteration = 0
@@ -359,12 +404,15 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
             yield None
     if pending and found is None and stats["rollouts"] < budget:
         yield from verify_pending()
+    causes = dict(rejected_plant_causes=np.stack([c for c, _ in rejections]),
+                  rejected_plant_transitions=np.stack([t for _, t in rejections])
+                  ) if rejections else {}
     if found is not None:
         plan, feet, err, v = found
         fraction = float(v.plant_success) if v.plant_success is not None else 1.0
         return SearchResult(True, plan, feet, iteration, stats["rollouts"], stats["calls"],
                             0.0, err, stats["rejected"], len(nodes), v, fraction,
-                            first_candidate)
+                            first_candidate, **causes)
     return SearchResult(False, None, None, iteration, stats["rollouts"], stats["calls"],
                         0.0, float("nan"), stats["rejected"], len(nodes),
-                        first_candidate_iteration=first_candidate)
+                        first_candidate_iteration=first_candidate, **causes)
