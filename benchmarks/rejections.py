@@ -10,7 +10,8 @@ diagnosis changes no search decision), candidates rejected, and over the (reject
 plant) pairs the first rule broken (``verify.failure_cause``, "ok" for the plants a rejected
 candidate passed), the same on the first plant alone (the nominal one unless the variant's
 plant is "randomized"), the first failing transition (-1: the settle period or the goal
-check), how many plants each rejected candidate passed (the quorum is the variant's), and
+check; also counted from the candidate's last transition), how many plants each rejected
+candidate passed (the quorum is the variant's), and
 how often each plant passed. Each finished seed's raw codes go to
 ``--out/VARIANT/seed_N.json``; a rerun with the same variant and budgets skips those seeds
 and the table covers them too.
@@ -44,7 +45,8 @@ def seed_doc(text: str, budget: dict, seed: int, r: search_lib.SearchResult) -> 
             "candidates_rejected": int(r.candidates_rejected), "causes_names": list(CAUSES),
             "plant_causes": rows(r.rejected_plant_causes),
             "plant_transitions": rows(r.rejected_plant_transitions),
-            "wall_seconds": float(r.wall_seconds)}
+            "lengths": rows(r.rejected_lengths),
+            "wall_seconds": float(r.wall_seconds), "commit": common.commit()}
 
 
 def counts(items) -> str:
@@ -58,20 +60,31 @@ def row(label: str, docs: list[dict], k: int) -> list[str]:
     """The table's row over ``docs`` (one seed's, or all of them; ``k`` plants each)."""
     c = np.concatenate([np.asarray(d["plant_causes"], int).reshape(-1, k) for d in docs])
     w = np.concatenate([np.asarray(d["plant_transitions"], int).reshape(-1, k) for d in docs])
+    n = np.concatenate([np.asarray(d.get("lengths", []), int) for d in docs])
+    if len(n) == len(c):            # each failed pair's transition counted from the plan's end
+        n_k = np.broadcast_to(n[:, None], c.shape)
+        in_plan = (c != 0) & (w >= 0)
+        from_end = counts("last" if e == 0 else f"last-{e}"
+                          for e in (n_k - 1 - w)[in_plan].tolist())
+        lengths = counts(n.tolist())
+    else:
+        from_end = lengths = "?"
     ok = sum(d["success"] for d in docs)
     return [label, f"{ok}/{len(docs)}" if len(docs) > 1 else ("yes" if ok else "no"),
             str(docs[0]["iterations"]) if len(docs) == 1 else "-",
             str(sum(d["verification_rollouts"] for d in docs)),
-            str(sum(d["candidates_rejected"] for d in docs)),
+            str(sum(d["candidates_rejected"] for d in docs)), lengths,
             counts(CAUSES[x] for x in c.ravel().tolist()),
             counts(CAUSES[x] for x in c[:, 0].tolist()),
-            counts(w[c != 0].tolist()), counts((c == 0).sum(-1).tolist()),
+            counts(w[c != 0].tolist()), from_end, counts((c == 0).sum(-1).tolist()),
             " ".join(str(n) for n in (c == 0).sum(0).tolist()) if len(c) else "-"]
 
 
 HEADER = ["seed", "success", "iterations", "rollouts", "candidates rejected",
+          "rejected candidates' transitions (length: candidates)",
           "causes over (rejected candidate, plant) pairs", "first plant's causes",
           "first failing transition (failed pairs; -1 settle/goal)",
+          "the same from the plan's end (last: the landing on the goal)",
           "plants passed per rejected candidate (passed: candidates)",
           "passes per plant over rejected candidates (plant 0 first)"]
 
@@ -116,6 +129,10 @@ def main(argv=None) -> None:
 
     if todo:
         planner.search_all(terrains, var.search, var.batching.batch_envs, done)
+    replayed = collections.defaultdict(list)      # lengths added to a JSON after its run
+    for s in seeds:
+        if "lengths_from" in docs[s]:
+            replayed[docs[s]["lengths_from"]].append(s)
     rows = [row(str(s), [docs[s]], k) for s in seeds]
     rows.append(row("all", [docs[s] for s in seeds], k))
     print(common.append(
@@ -129,9 +146,13 @@ def main(argv=None) -> None:
               "in 3-D, slip, off_top: not on its target stone's top face), else settle (a "
               "collision, fall or NaN in the settle cycles), goal_not_held; ok: a plant the "
               "rejected candidate passed. Transitions count from 0 (the first jump from the "
-              "start stones). Process "
-              f"{time.perf_counter() - t0:.0f} s incl. compile ({planner.compile_seconds:.0f} s);"
-              f" per-seed codes under {out}."))
+              "start stones). Search wall s (compile apart, summed over the seeds): "
+              f"{sum(docs[s]['wall_seconds'] for s in seeds):.0f}; this process "
+              f"{time.perf_counter() - t0:.0f} s incl. compile ({planner.compile_seconds:.0f} s)"
+              f", searching {len(todo)} of the {len(seeds)} seeds (the others read from "
+              f"{out}/seed_N.json)." + "".join(
+                  f" Candidate lengths of seeds {', '.join(map(str, ss))}: {why}."
+                  for why, ss in replayed.items())))
 
 
 if __name__ == "__main__":

@@ -89,12 +89,14 @@ def golden_terrain() -> dict:
             "start": [23, 9, 21, 7], "goal": [27, 13, 25, 11]}
 
 
-def rule_search(config: SearchConfig, rejected: float = REJECTED, pauses: list | None = None
-                ) -> tuple[tree.SearchResult, list]:
+def rule_search(config: SearchConfig, rejected: float = REJECTED, pauses: list | None = None,
+                causes: tuple[list, list] | None = None) -> tuple[tree.SearchResult, list]:
     """Runs the search on the golden terrain with the rule verifier (the first ``rejected``
     candidates fail, the others pass); returns its result and the candidates verified. With
     a list ``pauses``, the search pauses (``tree.run``) and the list gets, per pause, the
-    number of candidates verified before it."""
+    number of candidates verified before it. ``causes``: (codes [k], transitions [k]) every
+    rejected candidate reports per plant (``Verification.plant_cause``; a passing one all
+    ok)."""
     planner = Planner(PlannerConfig(adjust=False, max_transitions=6, max_candidates=1),
                       num_stones=COLS * ROWS)
     t = terrain_lib.from_json(golden_terrain())
@@ -112,9 +114,13 @@ def rule_search(config: SearchConfig, rejected: float = REJECTED, pauses: list |
                       for step in request.footholds[0][:request.num_transitions]]
             ok = len(verified) >= rejected
             verified.append(stones)
+            per_plant = {}
+            if causes is not None:
+                code, where = (np.zeros_like(c) if ok else np.asarray(c) for c in causes)
+                per_plant = dict(plant_cause=code[None], plant_transition=where[None])
             request = steps.send(verify_lib.Verification(
                 success=np.array([ok]), landed=None, on_goal=None,
-                contact_error=np.array([0.001]), transitions=None))
+                contact_error=np.array([0.001]), transitions=None, **per_plant))
     except StopIteration as stop:
         return stop.value, verified
 
@@ -139,6 +145,27 @@ def test_golden_search_matches_the_stored_plan_and_tree():
     assert got["success"] and got["candidates_rejected"] == REJECTED
     assert got["plan"] == got["verified"][-1] and got["plan"][-1] == golden_terrain()["goal"]
     assert len({json.dumps(v) for v in got["verified"]}) == len(got["verified"])  # none twice
+
+
+def test_rejection_causes_are_recorded_and_change_nothing():
+    """The per-plant causes of rejected candidates (``Verification.plant_cause``) are counted
+    in the result; the search is the golden one."""
+    c = {name: i for i, name in enumerate(verify_lib.CAUSES)}
+    causes = ([c["ok"], c["fall"], c["ok"], c["contact_error"]], [-1, 0, -1, 3])
+    r, verified = rule_search(SearchConfig(method="kin", max_iterations=300), causes=causes)
+    want = json.loads(GOLDEN.read_text())
+    assert (r.iterations, r.verification_rollouts, r.candidates_rejected, r.tree_size,
+            np.asarray(r.plan).tolist(), verified) == (
+        want["iterations"], want["verification_rollouts"], want["candidates_rejected"],
+        want["tree_size"], want["plan"], want["verified"])
+    assert r.rejected_plant_causes.shape == (REJECTED, 4)
+    assert r.rejection_causes == {"ok": 2 * REJECTED, "fall": REJECTED,
+                                  "contact_error": REJECTED}
+    assert r.rejection_transitions == {0: REJECTED, 3: REJECTED}
+    assert r.rejected_plants_passed == {2: REJECTED}
+    assert r.rejected_lengths.tolist() == [len(v) for v in verified[:REJECTED]]
+    plain, _ = rule_search(SearchConfig(method="kin", max_iterations=300))
+    assert plain.rejected_plant_causes is None and plain.rejection_causes == {}
 
 
 def test_idle_budget_ends_a_search_without_new_candidates():

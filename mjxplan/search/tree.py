@@ -164,6 +164,8 @@ class SearchResult:
       rejected_plant_transitions: [R, k] int the transition where that rule first broke (-1
         where it passed, or for "settle" and "goal_not_held"; a candidate shorter than the
         call's ``num_transitions`` stands on its goal stones in the transitions past its own).
+      rejected_lengths: [R] int the transitions of each rejected candidate (its last one,
+        ``rejected_lengths - 1``, lands on the goal); None with ``rejected_plant_causes``.
     """
 
     success: bool
@@ -181,6 +183,7 @@ class SearchResult:
     first_candidate_iteration: int | None = None
     rejected_plant_causes: np.ndarray | None = None
     rejected_plant_transitions: np.ndarray | None = None
+    rejected_lengths: np.ndarray | None = None
 
     @property
     def rejection_causes(self) -> dict[str, int]:
@@ -342,7 +345,7 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
     pending: list[tuple[int, tuple, float]] = []      # (leaf node, plan, h*)
     tried: set = set()
     stats = {"rollouts": 0, "calls": 0, "rejected": 0}
-    rejections: list[tuple[np.ndarray, np.ndarray]] = []   # per rejected: plant causes [k], where
+    rejections: list[tuple] = []        # per rejected: plant causes [k], where [k], length
     found = None
 
     def verify_pending():
@@ -368,7 +371,7 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
                 backup(nodes, leaf, -hstar)
                 if v.plant_cause is not None:           # recorded for diagnosis only
                     rejections.append((np.asarray(v.plant_cause)[k],
-                                       np.asarray(v.plant_transition)[k]))
+                                       np.asarray(v.plant_transition)[k], len(plan) - 1))
         pending.clear()
 
     iteration = 0
@@ -404,8 +407,9 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
             yield None
     if pending and found is None and stats["rollouts"] < budget:
         yield from verify_pending()
-    causes = dict(rejected_plant_causes=np.stack([c for c, _ in rejections]),
-                  rejected_plant_transitions=np.stack([t for _, t in rejections])
+    causes = dict(rejected_plant_causes=np.stack([c for c, _, _ in rejections]),
+                  rejected_plant_transitions=np.stack([t for _, t, _ in rejections]),
+                  rejected_lengths=np.array([n for _, _, n in rejections])
                   ) if rejections else {}
     if found is not None:
         plan, feet, err, v = found
