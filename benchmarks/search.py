@@ -43,7 +43,8 @@ class Variant:
       search: the search settings (with the budgets given).
       setting: the records' description of it (``records.Setting``).
       batching: ``cli.default_batching`` for the searches asked for.
-      budget: the budgets given (``max_rollouts``, ...; those left at their default absent).
+      budget: the budgets given (``max_rollouts``, ...; those left at their default absent)
+        and ``prune_failed_prefix`` when on: the search options the resume key lacks.
     """
 
     planner: search_lib.PlannerConfig
@@ -56,7 +57,8 @@ class Variant:
 def parse_variant(text: str, num_searches: int, batch_envs: int | None,
                   max_candidates: int | None, max_rollouts: int | None = None,
                   max_iterations: int | None = None,
-                  max_idle_iterations: int | None = None) -> Variant:
+                  max_idle_iterations: int | None = None,
+                  prune_failed_prefix: bool = False) -> Variant:
     """The configs of variant ``text`` (the module docstring's form) for ``num_searches``
     searches; a malformed text is a one-line SystemExit."""
     parts = text.split(":")
@@ -78,6 +80,8 @@ def parse_variant(text: str, num_searches: int, batch_envs: int | None,
     budget = {k: v for k, v in (("max_rollouts", max_rollouts),
                                 ("max_iterations", max_iterations),
                                 ("max_idle_iterations", max_idle_iterations)) if v is not None}
+    if prune_failed_prefix:                 # not in the resume key either: kept in budget.json
+        budget["prune_failed_prefix"] = True
     config = search_lib.SearchConfig(method=method, alpha=float(alpha), beta=float(beta),
                                      kinematics=kinematics, **budget)
     setting = records.Setting(gait, float(ratio), method, pc.adjust, config.alpha, config.beta,
@@ -88,14 +92,14 @@ def parse_variant(text: str, num_searches: int, batch_envs: int | None,
 def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                 max_candidates: int | None, max_rollouts: int | None = None,
                 max_iterations: int | None = None,
-                max_idle_iterations: int | None = None
+                max_idle_iterations: int | None = None, prune_failed_prefix: bool = False
                 ) -> tuple[list[records.SearchRecord], float, str]:
     """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
     variant's records over ``seeds``, this process's search time (compilation apart; NaN when
     stopped) and why it stopped early ("" when it did not: a SIGTERM, ``Stopped``, or Ctrl-C
     ends it with the records its CSV holds so far)."""
     var = parse_variant(text, len(seeds), batch_envs, max_candidates, max_rollouts,
-                        max_iterations, max_idle_iterations)
+                        max_iterations, max_idle_iterations, prune_failed_prefix)
     pc, config, setting, batching, budget = (var.planner, var.search, var.setting,
                                              var.batching, var.budget)
     check_budget(out, budget)
@@ -123,7 +127,7 @@ def check_budget(out: Path, budget: dict[str, int]) -> None:
     """Refuses to resume ``out`` under other search budgets than its rows had.
 
     The budgets (``max_rollouts``, ``max_iterations``, ``max_idle_iterations``; absent: the
-    default) are not part of a record's resume key, so ``out/budget.json`` states them: it is
+    default; and ``prune_failed_prefix`` when on) are not part of a record's resume key, so ``out/budget.json`` states them: it is
     written by the first run into ``out`` and a later run with other budgets is a one-line
     error (SystemExit) naming another ``--out``. A directory filled before the file existed
     takes the first budget that resumes it."""
@@ -181,6 +185,10 @@ def main(argv=None) -> None:
                    default=None,
                    help="a search ends after this many iterations without a new candidate "
                         "(default: none, the paper's setting)")
+    p.add_argument("--prune-failed-prefix", action="store_true",
+                   help="after a rejected candidate, prune its plan up to the transition where "
+                        "it failed on the first plant (SearchConfig.prune_failed_prefix; "
+                        "default: off, the paper's setting)")
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
     seeds = cli.parse_seeds(args.seeds, "--seeds")
@@ -190,7 +198,8 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         res, run_s, why = run_variant(text, seeds, Path(args.out) / text.replace(":", "_"),
                                       args.batch_envs, args.max_candidates, args.max_rollouts,
-                                      args.max_iterations, args.max_idle_iterations)
+                                      args.max_iterations, args.max_idle_iterations,
+                                      args.prune_failed_prefix)
         if why:
             stopped = (f"STOPPED ({why}) during {text}: its row holds the {len(res)} of "
                        f"{len(seeds)} seeds its CSV has (partial), later variants did not run; ")
@@ -213,7 +222,8 @@ def main(argv=None) -> None:
               f"{args.max_candidates or 'default (cli.default_batching)'}; max-rollouts "
               f"{args.max_rollouts or 'none'}; max-iterations "
               f"{args.max_iterations or 'default'}; max-idle-iterations "
-              f"{args.max_idle_iterations or 'none'}"
+              f"{args.max_idle_iterations or 'none'}; prune-failed-prefix "
+              f"{'on' if args.prune_failed_prefix else 'off'}"
               "; run s: the whole process's search time without compilation (seeds run in "
               "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))

@@ -273,3 +273,24 @@ def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
     assert any(resumed_in_flight)
     stats = planner.lock_step_stats
     assert stats["overlapped_chunks"] == sum(resumed_in_flight) > 0 and stats["calls"] > 0
+
+
+def test_prune_failed_prefix_verifies_no_failed_first_step_twice():
+    """``prune_failed_prefix``: every candidate fails its first transition on its first plant;
+    with the option no later candidate is verified that starts with a failed first step (such
+    ones are rejected unverified), without it the search verifies them again."""
+    c = {name: i for i, name in enumerate(verify_lib.CAUSES)}
+    causes = ([c["collision"]], [0])
+    config = dict(method="kin", max_iterations=300)
+    plain, again = rule_search(SearchConfig(**config), rejected=np.inf, causes=causes)
+    firsts = [json.dumps(v[0]) for v in again]
+    assert len(set(firsts)) < len(firsts) and plain.prefix_rejections == 0
+    pruned, verified = rule_search(SearchConfig(**config, prune_failed_prefix=True),
+                                   rejected=np.inf, causes=causes)
+    firsts = [json.dumps(v[0]) for v in verified]
+    assert len(set(firsts)) == len(firsts) >= 2
+    assert not pruned.success and pruned.candidates_rejected == len(verified)
+    # a failure at the goal (-1: no failing transition) prunes nothing
+    goal_only, same = rule_search(SearchConfig(**config, prune_failed_prefix=True),
+                                  rejected=np.inf, causes=([c["goal_not_held"]], [-1]))
+    assert same == again and goal_only.prefix_rejections == 0

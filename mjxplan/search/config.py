@@ -103,6 +103,14 @@ class SearchConfig:
         depth; ``kinematics.GoalDistance``, the paper envelope only; not in the paper). It
         removes only successors no candidate can pass through, and keeps the greedy
         simulation out of dead ends around missing stones (see mjxplan.search.tree).
+      prune_failed_prefix: after a rejected candidate, prune its plan up to the transition
+        where it first failed on the first of its plants (``verify.failure_cause``): the tree
+        node there is marked dead, and a later candidate that starts with the same
+        transitions is rejected without a rollout (``SearchResult.prefix_rejections``). With
+        the first plant required (the planner's default, ``PlannerConfig.plant`` nominal or
+        ideal) such a plan would fail there on that plant again, up to the controller's
+        preview of the footholds after it (off by default: not in the paper, which only
+        backs the rejection's penalty up the path).
     """
 
     method: str = "dyn"
@@ -117,6 +125,7 @@ class SearchConfig:
     iterations_per_round: int = 16
     kinematics: KinematicLimits = KinematicLimits()
     reach_pruning: bool = True
+    prune_failed_prefix: bool = False
 
     def __post_init__(self):
         check_method(self.method)

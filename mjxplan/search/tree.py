@@ -160,12 +160,14 @@ class SearchResult:
         order) on each of their k plants, the ``verify.failure_cause`` code (0 where the
         candidate passed that plant; plant 0 the first, e.g. the nominal one); None when the
         verification gave no causes (``Verification.plant_cause``) or nothing was rejected.
-        Recorded only: the search never reads it.
+        Recorded only: the search reads it only with ``SearchConfig.prune_failed_prefix``.
       rejected_plant_transitions: [R, k] int the transition where that rule first broke (-1
         where it passed, or for "settle" and "goal_not_held"; a candidate shorter than the
         call's ``num_transitions`` stands on its goal stones in the transitions past its own).
       rejected_lengths: [R] int the transitions of each rejected candidate (its last one,
         ``rejected_lengths - 1``, lands on the goal); None with ``rejected_plant_causes``.
+      prefix_rejections: candidates rejected without a rollout because they start with a
+        rejected candidate's failing transitions (``SearchConfig.prune_failed_prefix``).
     """
 
     success: bool
@@ -184,6 +186,7 @@ class SearchResult:
     rejected_plant_causes: np.ndarray | None = None
     rejected_plant_transitions: np.ndarray | None = None
     rejected_lengths: np.ndarray | None = None
+    prefix_rejections: int = 0
 
     @property
     def rejection_causes(self) -> dict[str, int]:
@@ -344,7 +347,7 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
     nodes = [root]
     pending: list[tuple[int, tuple, float]] = []      # (leaf node, plan, h*)
     tried: set = set()
-    stats = {"rollouts": 0, "calls": 0, "rejected": 0}
+    stats = {"rollouts": 0, "calls": 0, "rejected": 0, "prefix_rejected": 0}
     rejections: list[tuple] = []        # per rejected: plant causes [k], where [k], length
     found = None
 
@@ -369,11 +372,30 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
             elif not ok[k]:
                 stats["rejected"] += 1
                 backup(nodes, leaf, -hstar)
-                if v.plant_cause is not None:           # recorded for diagnosis only
-                    rejections.append((np.asarray(v.plant_cause)[k],
-                                       np.asarray(v.plant_transition)[k], len(plan) - 1))
+                if v.plant_cause is not None:           # recorded for diagnosis
+                    cause = np.asarray(v.plant_cause)[k]
+                    where = np.asarray(v.plant_transition)[k]
+                    rejections.append((cause, where, len(plan) - 1))
+                    if cfg.prune_failed_prefix and cause[0] != 0 and where[0] >= 0:
+                        prune_prefix(leaf, plan[:int(where[0]) + 2])
         pending.clear()
 
+    def prune_prefix(leaf: int, prefix: tuple) -> None:
+        """``prefix`` (the root's state, then the states up to a failing transition) fails:
+        later candidates that start with it are rejected unverified, and its node, where the
+        path to ``leaf`` holds it, is dead."""
+        failed_prefixes.add(prefix)
+        path = [leaf]
+        while nodes[path[-1]].parent >= 0:
+            path.append(nodes[path[-1]].parent)
+        path.reverse()                                 # root first: path[d] at depth d
+        if len(prefix) - 1 < len(path):
+            nodes[path[len(prefix) - 1]].dead = True
+
+    def failed_before(plan: tuple) -> bool:
+        return any(plan[:n] in failed_prefixes for n in range(2, len(plan) + 1))
+
+    failed_prefixes: set = set()
     iteration = 0
     budget = math.inf if cfg.max_rollouts is None else cfg.max_rollouts
     idle = math.inf if cfg.max_idle_iterations is None else cfg.max_idle_iterations
@@ -391,7 +413,12 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
             expand(nodes, i, evaluate(nodes[i]))
         plan, hstar, reached = simulate(nodes, i, goal, cfg.n_sim, evaluate)
         key = tuple(plan)
-        if reached and len(plan) - 1 <= max_transitions and key not in tried:
+        if reached and len(plan) - 1 <= max_transitions and key not in tried \
+                and failed_prefixes and failed_before(key):
+            tried.add(key)                  # starts with a transition that failed: rejected
+            stats["prefix_rejected"] += 1
+            backup(nodes, i, -hstar)
+        elif reached and len(plan) - 1 <= max_transitions and key not in tried:
             tried.add(key)                  # a candidate: its backup waits for verification
             if first_candidate is None:
                 first_candidate = iteration
@@ -411,6 +438,7 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
                   rejected_plant_transitions=np.stack([t for _, t, _ in rejections]),
                   rejected_lengths=np.array([n for _, _, n in rejections])
                   ) if rejections else {}
+    causes["prefix_rejections"] = stats["prefix_rejected"]
     if found is not None:
         plan, feet, err, v = found
         fraction = float(v.plant_success) if v.plant_success is not None else 1.0
