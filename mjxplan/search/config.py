@@ -110,7 +110,8 @@ class SearchConfig:
         the first plant required (the planner's default, ``PlannerConfig.plant`` nominal or
         ideal) such a plan would fail there on that plant again, up to the controller's
         preview of the footholds after it (off by default: not in the paper, which only
-        backs the rejection's penalty up the path).
+        backs the rejection's penalty up the path). Measured (README, jump, 7 cm, K = 8, 24
+        seeds): 21 searches unchanged, no seed gained.
     """
 
     method: str = "dyn"
