@@ -195,8 +195,7 @@ class SearchResult:
         left out (empty without ``rejected_plant_causes``)."""
         if self.rejected_plant_causes is None:
             return {}
-        codes, counts = np.unique(self.rejected_plant_causes, return_counts=True)
-        return {CAUSES[c]: int(n) for c, n in zip(codes.tolist(), counts.tolist())}
+        return {CAUSES[c]: n for c, n in _histogram(self.rejected_plant_causes).items()}
 
     @property
     def rejection_transitions(self) -> dict[int, int]:
@@ -205,9 +204,7 @@ class SearchResult:
         ``rejected_plant_causes``)."""
         if self.rejected_plant_causes is None:
             return {}
-        failed = self.rejected_plant_transitions[self.rejected_plant_causes != 0]
-        t, counts = np.unique(failed, return_counts=True)
-        return {int(a): int(n) for a, n in zip(t.tolist(), counts.tolist())}
+        return _histogram(self.rejected_plant_transitions[self.rejected_plant_causes != 0])
 
     @property
     def rejected_plants_passed(self) -> dict[int, int]:
@@ -215,9 +212,13 @@ class SearchResult:
         candidates (empty without ``rejected_plant_causes``)."""
         if self.rejected_plant_causes is None:
             return {}
-        passed, counts = np.unique((self.rejected_plant_causes == 0).sum(-1),
-                                   return_counts=True)
-        return {int(a): int(n) for a, n in zip(passed.tolist(), counts.tolist())}
+        return _histogram((self.rejected_plant_causes == 0).sum(-1))
+
+
+def _histogram(values: np.ndarray) -> dict[int, int]:
+    """value -> how often it occurs in ``values`` (ints, ascending)."""
+    v, counts = np.unique(values, return_counts=True)
+    return {int(a): int(n) for a, n in zip(v.tolist(), counts.tolist())}
 
 
 # --------------------------------------------------------------------------------------------
@@ -268,13 +269,18 @@ def expand(nodes: list[Node], i: int, expansion: Expansion) -> None:
         node.dead = True
 
 
-def path_to(nodes: list[Node], i: int) -> list[tuple]:
-    """The stone states from the root to node ``i``."""
+def path_nodes(nodes: list[Node], i: int) -> list[int]:
+    """The node indices from the root to node ``i``."""
     p = []
     while i >= 0:
-        p.append(nodes[i].stones)
+        p.append(i)
         i = nodes[i].parent
     return p[::-1]
+
+
+def path_to(nodes: list[Node], i: int) -> list[tuple]:
+    """The stone states from the root to node ``i``."""
+    return [nodes[j].stones for j in path_nodes(nodes, i)]
 
 
 def simulate(nodes: list[Node], i: int, goal: tuple, n_sim: int,
@@ -385,10 +391,7 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
         later candidates that start with it are rejected unverified, and its node, where the
         path to ``leaf`` holds it, is dead."""
         failed_prefixes.add(prefix)
-        path = [leaf]
-        while nodes[path[-1]].parent >= 0:
-            path.append(nodes[path[-1]].parent)
-        path.reverse()                                 # root first: path[d] at depth d
+        path = path_nodes(nodes, leaf)                 # root first: path[d] at depth d
         if len(prefix) - 1 < len(path):
             nodes[path[len(prefix) - 1]].dead = True
 
@@ -413,12 +416,12 @@ def run(root: Node, goal: tuple, centers: np.ndarray, config: SearchConfig,
             expand(nodes, i, evaluate(nodes[i]))
         plan, hstar, reached = simulate(nodes, i, goal, cfg.n_sim, evaluate)
         key = tuple(plan)
-        if reached and len(plan) - 1 <= max_transitions and key not in tried \
-                and failed_prefixes and failed_before(key):
+        candidate = reached and len(plan) - 1 <= max_transitions and key not in tried
+        if candidate and failed_before(key):
             tried.add(key)                  # starts with a transition that failed: rejected
             stats["prefix_rejected"] += 1
             backup(nodes, i, -hstar)
-        elif reached and len(plan) - 1 <= max_transitions and key not in tried:
+        elif candidate:
             tried.add(key)                  # a candidate: its backup waits for verification
             if first_candidate is None:
                 first_candidate = iteration
