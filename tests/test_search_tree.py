@@ -4,6 +4,7 @@ rule in place of the MJX verification (fast and exact: the golden search is chec
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -210,23 +211,8 @@ def test_pauses_leave_the_search_as_it_is():
 
 
 # ------------------------------------------------------------------------------------------
-# Lock-step scheduling (``Planner.search_many``) with scripted searches and a fake call.
-
-
-class _FakeArray:
-    """A device result that becomes ready after ``polls`` calls of ``is_ready``."""
-
-    def __init__(self, values, polls, flight):
-        self.values, self.polls, self.flight = np.asarray(values), polls, flight
-
-    def is_ready(self):
-        self.polls -= 1
-        self.flight[0] = self.polls > 0
-        return not self.flight[0]
-
-    def __array__(self, dtype=None, copy=None):
-        self.flight[0] = False
-        return self.values
+# Lock-step scheduling (``Planner.search_many``) with scripted searches and a fake call
+# that sleeps in the worker thread.
 
 
 def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
@@ -237,6 +223,7 @@ def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
     k, flight, resumed_in_flight = 2, [False], []
     scripts = [list(rng.choice(["pause", "request"], size=rng.integers(0, 7), p=[0.6, 0.4]))
                for _ in range(9)]
+    lengths = list(rng.uniform(1e-3, 3e-3, size=100))
     done = []
 
     def fake_steps(terrain, config, pauses=False):
@@ -254,15 +241,19 @@ def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
         return tree.SearchResult(True, None, None, len(scripts[i]), 0, 0, 0.0, 0.0, 0)
 
     def fake_call(tb, plans, n):
+        """A call that takes 1-3 ms in the worker thread, ``flight`` set meanwhile."""
         assert plans.shape[0] == len(tb["id"])
-        return {"id": _FakeArray(plans[:, 0, 0, 0], int(rng.integers(1, 4)), flight)}
+        flight[0] = True
+        time.sleep(lengths.pop(0))
+        flight[0] = False
+        return {"id": plans[:, 0, 0, 0]}
 
     planner = Planner.__new__(Planner)
     planner.config = PlannerConfig(max_candidates=k)
     planner.compile_many = lambda *a, **kw: 0.0
     planner.steps = fake_steps
     planner._verify_many = {1: fake_call, 4: fake_call}
-    planner.lock_step_stats = {"calls": 0, "call_s": 0.0, "dispatch_s": 0.0,
+    planner.lock_step_stats = {"calls": 0, "call_s": 0.0, "wait_s": 0.0,
                                "overlapped_chunks": 0}
     terrains = [{"id": np.array([i])} for i in range(len(scripts))]
     seen = []
@@ -272,7 +263,8 @@ def test_lock_step_routes_replies_and_runs_paused_searches_during_a_call():
     assert [r.iterations for r in results] == [len(s) for s in scripts]
     assert any(resumed_in_flight)
     stats = planner.lock_step_stats
-    assert stats["overlapped_chunks"] == sum(resumed_in_flight) > 0 and stats["calls"] > 0
+    assert stats["overlapped_chunks"] >= sum(resumed_in_flight) > 0 and stats["calls"] > 0
+    assert 0 <= stats["wait_s"] <= stats["call_s"]
 
 
 def test_prune_failed_prefix_verifies_no_failed_first_step_twice():

@@ -13,6 +13,7 @@ Shape legend: ``E`` environments, ``K`` candidates per search and call, ``T`` tr
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import time
 from typing import Callable, Sequence
 
@@ -35,6 +36,11 @@ def _score_sizes(configs: Sequence[SearchConfig]) -> tuple[int, ...]:
     for the paper's envelope)."""
     paper = any(c.scores and c.kinematics_name == "paper" for c in configs)
     return scoring.PAPER_BUCKETS if paper else scoring.BUCKETS
+
+
+def _host_values(fn: Callable, *args):
+    """``fn(*args)`` as numpy arrays on the host (run in ``search_many``'s worker thread)."""
+    return jax.tree.map(np.asarray, fn(*args))
 
 
 class Planner:
@@ -63,10 +69,10 @@ class Planner:
         self._verify_many: dict[int, Callable] = {}   # E -> the same over E terrains x K plans
         self._scorer: scoring.Scorer | None = None
         self._start_ready = False
-        #: search_many's verification calls: count, seconds from dispatch to results, seconds
-        #: until the dispatch returned (the rest could overlap), chunks of paused searches run
-        #: while a call was in flight
-        self.lock_step_stats = {"calls": 0, "call_s": 0.0, "dispatch_s": 0.0,
+        #: search_many's verification calls: count, seconds from dispatch to results on the
+        #: host, seconds of those the host waited with no paused search left to run, chunks of
+        #: paused searches run while a call was in flight
+        self.lock_step_stats = {"calls": 0, "call_s": 0.0, "wait_s": 0.0,
                                 "overlapped_chunks": 0}
         self._start_qpos = jax.jit(lambda t: terrain_lib.start_qpos(self.robot, t)[0])
 
@@ -262,10 +268,12 @@ class Planner:
         once as the largest compiled batch (``compile_lock_step``; compiled for all of them
         when none is). Each round, the candidates of every search that asks for a
         verification are verified in one call, of the smallest compiled batch that holds
-        them; while that call runs (asynchronously, on an accelerator), the searches that
-        have no candidate yet run on in chunks of ``iterations_per_round`` iterations
-        (``tree.run``'s pauses), each at least one chunk per round. As a search ends, the
-        next terrain takes its place. Each search is the same as alone (``search``).
+        them. The call runs in a worker thread (on an accelerator its dispatch does not
+        return before the rollouts' while loops end), and while it is in flight the searches
+        that have no candidate yet run on in chunks of ``iterations_per_round`` iterations
+        (``tree.run``'s pauses), round robin for as long as the call lasts and each at least
+        one chunk per round. As a search ends, the next terrain takes its place. Each search
+        is the same as alone (``search``).
 
         Args:
           configs: one ``SearchConfig`` for all, or one per terrain (so cells of a sweep share
@@ -325,39 +333,45 @@ class Planner:
                 advance(i, None)
 
         refill()
-        while steps:
-            due = list(searching)                 # each gets a chunk this round
-            searching.clear()
-            if not requests:
+        stats = self.lock_step_stats
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1) as worker:
+            while steps:
+                due = list(searching)             # each gets a chunk this round
+                searching.clear()
+                if not requests:
+                    for i in due:
+                        advance(i, None)
+                    refill()
+                    continue
+                order = list(requests)
+                size = next(s for s in sizes if s >= len(order))
+                fill = [order[j % len(order)] for j in range(size)]
+                plans = np.concatenate([requests[i].footholds for i in fill])  # [E * K, T, 4, 3]
+                tb = jax.tree.map(lambda *x: np.repeat(np.stack(x), k, axis=0),
+                                  *[terrains[i] for i in fill])
+                n = max(requests[i].num_transitions for i in order)
+                requests.clear()
+                t0 = time.perf_counter()
+                call = worker.submit(_host_values, self._verify_many[size], tb, plans, n)
+                # while the call is in flight: the round's due searches first, then any
+                # search still paused, round robin (its next chunks); new ones take the
+                # places of those that end
+                while not call.done() and (due or searching):
+                    advance(due.pop(0) if due else searching.popleft(), None)
+                    stats["overlapped_chunks"] += 1
+                    refill()
+                t1 = time.perf_counter()
+                v = call.result()
+                dt = time.perf_counter() - t0
+                stats["calls"] += 1
+                stats["call_s"] += dt
+                stats["wait_s"] += time.perf_counter() - t1
                 for i in due:
                     advance(i, None)
+                for slot, i in enumerate(order):
+                    own[i] += dt
+                    advance(i, jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v))
                 refill()
-                continue
-            order = list(requests)
-            size = next(s for s in sizes if s >= len(order))
-            fill = [order[j % len(order)] for j in range(size)]
-            plans = np.concatenate([requests[i].footholds for i in fill])   # [E * K, T, 4, 3]
-            tb = jax.tree.map(lambda *x: np.repeat(np.stack(x), k, axis=0),
-                              *[terrains[i] for i in fill])
-            n = max(requests[i].num_transitions for i in order)
-            requests.clear()
-            t0 = time.perf_counter()
-            call = self._verify_many[size](tb, plans, n)          # dispatched, not awaited
-            stats = self.lock_step_stats
-            stats["dispatch_s"] += time.perf_counter() - t0
-            while due and not all(x.is_ready() for x in jax.tree.leaves(call)):
-                advance(due.pop(0), None)
-                stats["overlapped_chunks"] += 1
-            v = jax.tree.map(np.asarray, call)
-            dt = time.perf_counter() - t0
-            stats["calls"] += 1
-            stats["call_s"] += dt
-            for i in due:
-                advance(i, None)
-            for slot, i in enumerate(order):
-                own[i] += dt
-                advance(i, jax.tree.map(lambda x: x[slot * k:(slot + 1) * k], v))
-            refill()
         return results
 
     def search_all(self, terrains: Sequence[terrain_lib.Terrain],
