@@ -85,7 +85,8 @@ def parse_variant(text: str, num_searches: int, batch_envs: int | None,
     config = search_lib.SearchConfig(method=method, alpha=float(alpha), beta=float(beta),
                                      kinematics=kinematics, **budget)
     setting = records.Setting(gait, float(ratio), method, pc.adjust, config.alpha, config.beta,
-                              pc.plant, pc.plants, pc.quorum, config.kinematics_name, pc.networks)
+                              pc.plant, pc.plants, pc.quorum, config.kinematics_name,
+                              pc.networks).fingerprinted()
     return Variant(pc, config, setting, batching, budget)
 
 

@@ -137,7 +137,7 @@ class Cell:
         return records.Setting(self.gait, self.size_ratio, self.pruning, self.adjust,
                                self.alpha, self.beta, plant=e.plant, plants=e.plants,
                                plant_quorum=e.plant_quorum, kinematics=e.kinematics,
-                               networks=e.networks)
+                               networks=e.networks).fingerprinted()
 
 
 def in_setting(row: dict, setting: ExperimentSetting = SETTINGS["ideal"]) -> bool:
@@ -152,7 +152,9 @@ def in_setting(row: dict, setting: ExperimentSetting = SETTINGS["ideal"]) -> boo
 
 
 def setting_rows(csv_path: Path, setting: ExperimentSetting) -> list[dict]:
-    """The rows of ``csv_path`` searched in ``setting`` (``in_setting``). A one-line
+    """The rows of ``csv_path`` searched in ``setting`` (``in_setting``) with the networks
+    shipped now: rows whose ``networks_hash`` is another checkpoint's are left out, and how
+    many is printed (a network set retrained since: those searches run again). A one-line
     ValueError when the file has rows but none of this setting (a table of nothing would
     overwrite the file's own), or, where the setting leaves K to the machine, rows of several
     K (they would count a seed twice)."""
@@ -167,7 +169,26 @@ def setting_rows(csv_path: Path, setting: ExperimentSetting) -> list[dict]:
     if len(ks) > 1:
         raise ValueError(f"{csv_path} holds rows of several K ({plants_of(mine)}) for the "
                          f"{setting.name} setting; choose one with --plants K")
-    return mine
+    current = current_networks(mine, setting.networks)
+    stale = [r for r in mine if r["networks_hash"] != current[_nets_key(r)]]
+    if stale:
+        cells = sorted({" ".join(row_key(r)[:3]) for r in stale})
+        print(f"{csv_path}: left out {len(stale)} rows searched with other checkpoints than "
+              f"the {setting.networks} networks' now (networks_hash): {'; '.join(cells)}",
+              file=sys.stderr)
+    return [r for r in mine if r["networks_hash"] == current[_nets_key(r)]]
+
+
+def _nets_key(row: dict) -> tuple[str, str, bool]:
+    return row["gait"], row["method"], row["adjust"] == "True"
+
+
+def current_networks(rows: list[dict], networks: str) -> dict[tuple[str, str, bool], str]:
+    """(gait, method, adjust) of ``rows`` -> the fingerprint of the checkpoints such a search
+    of the set ``networks`` loads now (``networks.fingerprint``)."""
+    from mjxplan import networks as networks_lib
+    return {k: networks_lib.fingerprint(k[0], networks, k[1], k[2])
+            for k in {_nets_key(r) for r in rows}}
 
 
 def plants_of(rows: list[dict]) -> str:

@@ -329,3 +329,45 @@ def load_default(gait: str, kind: str, networks: str = "randomized") -> TrainedM
         raise CheckpointError(f"checkpoint {path} was trained on the {trained_on}, not the "
                               f"{gait}")
     return load(path, kind)
+
+
+def kinds_used(method: str, adjust: bool) -> tuple[str, ...]:
+    """The networks a search of pruning ``method`` (kin, dyn) with or without target adjustment
+    loads: the classifier for learned pruning, the predictor for adjustment."""
+    return (("classifier",) if method == "dyn" else ()) + (("predictor",) if adjust else ())
+
+
+def digest(files: Sequence[tuple[str, bytes]]) -> str:
+    """The fingerprint of a set of files, (name, content) pairs: the first 12 hex digits of
+    the SHA-256 of the names and contents in name order ("" for no files)."""
+    if not files:
+        return ""
+    import hashlib
+    h = hashlib.sha256()
+    for name, content in sorted(files):
+        h.update(f"{name}\0{len(content)}\0".encode())
+        h.update(content)
+    return h.hexdigest()[:12]
+
+
+def checkpoint_files(path: str | Path, name: str) -> list[tuple[str, bytes]]:
+    """The files of the checkpoint directory ``path`` as ``digest``'s pairs, named
+    ``NAME/relative path``."""
+    path = Path(path)
+    return [(f"{name}/{p.relative_to(path).as_posix()}", p.read_bytes())
+            for p in sorted(path.rglob("*")) if p.is_file()]
+
+
+def fingerprint(gait: str, networks: str, method: str, adjust: bool) -> str:
+    """The content fingerprint (``digest``) of the checkpoints a search of ``gait``, network
+    set ``networks``, pruning ``method`` and ``adjust`` loads: the same for the same files,
+    another as soon as one is retrained; "" for a search that loads none (kin without
+    adjustment). Recorded with every search result (``records``), so results of other
+    networks are told apart, and a rerun after retraining searches again."""
+    files = []
+    for kind in kinds_used(method, adjust):
+        path = default_checkpoint(gait, kind, networks)
+        if not path.is_dir():
+            raise CheckpointError(f"no {kind} checkpoint for gait {gait!r} at {path}")
+        files += checkpoint_files(path, kind)
+    return digest(files)

@@ -2,9 +2,9 @@
 
 A ``SearchRecord`` is one search: its setting (gait, stone size, method, adjustment, heuristic
 weights, the plant it was verified on, robust verification's plants and quorum, the kinematic
-envelope), its outcome (success, iterations, the first candidate's iteration, verification
-rollouts and calls, wall time, contact error, the fraction of its plants the plan succeeded
-on, the stone plan) and where it ran (device, commit). Records are rows of a CSV with the
+envelope, the network set and the fingerprint of the checkpoints it loaded), its outcome
+(success, iterations, the first candidate's iteration, verification rollouts and calls, wall
+time, contact error, the fraction of its plants the plan succeeded on, the stone plan) and where it ran (device, commit). Records are rows of a CSV with the
 header ``FIELDS``; ``append`` writes one under an exclusive lock, so several processes may fill
 one file, and ``done_keys`` gives what a rerun skips (the resume key ``key``). A search that ran
 twice (overlapping processes) counts once: ``unique`` keeps the first.
@@ -15,7 +15,8 @@ Files written before this schema (the experiments' CSVs with method labels like
 ``dyn+adjust`` and no plan or commit; the files written before plants, whose searches all
 verified on the ideal plant, one plant, in the compact envelope; the files written before
 network sets, whose searches used the networks trained on the ideal plant; the files written
-before the first candidate's iteration, left empty there) are converted by
+before the first candidate's iteration, left empty there; the files written before the
+networks' fingerprint, filled in from each row's commit) are converted by
 ``python -m mjxplan.records upgrade FILE.csv ...``.
 
 Processes that wrote their own files (several hosts without a shared ``--out``) join them with
@@ -37,20 +38,21 @@ import platform
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Iterable
 
 import numpy as np
 
 from mjxplan import terrain as terrain_lib
 
 FIELDS = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
-          "beta", "plant", "plants", "plant_quorum", "kinematics", "networks", "success",
+          "beta", "plant", "plants", "plant_quorum", "kinematics", "networks", "networks_hash",
+          "success",
           "iterations", "first_candidate_iteration",
           "verification_rollouts", "verification_calls", "wall_seconds", "contact_error_cm",
           "plant_success", "plan", "device", "commit")
 #: The fields that identify a search setting and seed: a rerun skips a row's key.
 KEY_FIELDS = ("env_seed", "gait", "size_ratio", "method", "adjust", "alpha", "beta", "plant",
-              "plants", "plant_quorum", "kinematics", "networks")
+              "plants", "plant_quorum", "kinematics", "networks", "networks_hash")
 #: What the files of earlier schemas searched with (``upgrade`` fills it in): before plants,
 #: the ideal plant, one plant, the compact envelope; before network sets, the networks
 #: trained on the ideal plant.
@@ -80,6 +82,8 @@ class Setting:
         succeed.
       kinematics: the kinematic envelope's name (paper or compact).
       networks: the network set (``PlannerConfig.networks``).
+      networks_hash: the content fingerprint of the checkpoints the search loads
+        (``networks.fingerprint``; "" for none).
     """
 
     gait: str
@@ -93,10 +97,18 @@ class Setting:
     plant_quorum: int = 1
     kinematics: str = "compact"
     networks: str = "randomized"
+    networks_hash: str = ""
 
     def key(self, env_seed: int | None) -> tuple[str, ...]:
         """The resume key of this setting on ``env_seed``."""
         return key(env_seed, *dataclasses.astuple(self))
+
+    def fingerprinted(self) -> "Setting":
+        """This setting with ``networks_hash`` the fingerprint of the checkpoints its search
+        loads now (``networks.fingerprint``; a CheckpointError when one is missing)."""
+        from mjxplan import networks as networks_lib
+        return dataclasses.replace(self, networks_hash=networks_lib.fingerprint(
+            self.gait, self.networks, self.method, self.adjust))
 
     def record(self, result, env_seed: int | None) -> "SearchRecord":
         """The record of a ``search.SearchResult`` of this setting on ``env_seed``."""
@@ -118,7 +130,7 @@ class SearchRecord:
       method: kin or dyn (pruning).
       adjust: learned target adjustment in verification.
       alpha, beta: heuristic weights.
-      plant, plants, plant_quorum, kinematics, networks: see ``Setting``.
+      plant, plants, plant_quorum, kinematics, networks, networks_hash: see ``Setting``.
       success: a verified plan was found.
       iterations, verification_rollouts, verification_calls: the search's counts (a rollout
         is one candidate, whatever its number of plants).
@@ -156,13 +168,14 @@ class SearchRecord:
     plant_success: float = math.nan
     networks: str = "randomized"
     first_candidate_iteration: int | None = None
+    networks_hash: str = ""
 
     @classmethod
     def from_result(cls, result, env_seed: int | None, gait: str, size_ratio: float,
                     method: str, adjust: bool, alpha: float, beta: float,
                     plant: str = "nominal", plants: int = 1, plant_quorum: int = 1,
                     kinematics: str = "compact", networks: str = "randomized",
-                    device: str | None = None) -> "SearchRecord":
+                    networks_hash: str = "", device: str | None = None) -> "SearchRecord":
         """The record of a ``search.SearchResult``."""
         return cls(env_seed, gait, float(size_ratio), method, bool(adjust), float(alpha),
                    float(beta), bool(result.success), int(result.iterations),
@@ -172,7 +185,7 @@ class SearchRecord:
                    device_kind() if device is None else device, commit(), plant, int(plants),
                    int(plant_quorum), kinematics,
                    float(getattr(result, "plant_success", math.nan)), networks,
-                   getattr(result, "first_candidate_iteration", None))
+                   getattr(result, "first_candidate_iteration", None), networks_hash)
 
     @property
     def label(self) -> str:
@@ -182,9 +195,9 @@ class SearchRecord:
     def row(self) -> list[str]:
         """The CSV row (``FIELDS`` order)."""
         err, frac = self.contact_error_cm, self.plant_success
-        seed, gait, ratio, method, adjust, alpha, beta, plant, k, q, kin, nets = self.key()
+        seed, gait, ratio, method, adjust, alpha, beta, plant, k, q, kin, nets, nh = self.key()
         return [seed, gait, ratio, f"{100 * self.size_ratio * _BASE_SIDE:.2f}", method,
-                adjust, alpha, beta, plant, k, q, kin, nets, str(int(self.success)),
+                adjust, alpha, beta, plant, k, q, kin, nets, nh, str(int(self.success)),
                 str(self.iterations),
                 "" if self.first_candidate_iteration is None else str(self.first_candidate_iteration),
                 str(self.verification_rollouts),
@@ -208,23 +221,23 @@ class SearchRecord:
                    float(row["plant_success"]) if row["plant_success"] else math.nan,
                    row["networks"],
                    int(row["first_candidate_iteration"]) if row["first_candidate_iteration"]
-                   else None)
+                   else None, row["networks_hash"])
 
     def key(self) -> tuple[str, ...]:
         """The resume key (``KEY_FIELDS`` as written)."""
         return key(self.env_seed, self.gait, self.size_ratio, self.method, self.adjust,
                    self.alpha, self.beta, self.plant, self.plants, self.plant_quorum,
-                   self.kinematics, self.networks)
+                   self.kinematics, self.networks, self.networks_hash)
 
 
 def key(env_seed: int | None, gait: str, size_ratio: float, method: str, adjust: bool,
         alpha: float, beta: float, plant: str = "nominal", plants: int = 1,
         plant_quorum: int = 1, kinematics: str = "compact",
-        networks: str = "randomized") -> tuple[str, ...]:
+        networks: str = "randomized", networks_hash: str = "") -> tuple[str, ...]:
     """The resume key of a search setting and seed, as its CSV row writes it."""
     return ("" if env_seed is None else str(env_seed), gait, f"{float(size_ratio):g}", method,
             str(bool(adjust)), f"{float(alpha):g}", f"{float(beta):g}", plant, str(int(plants)),
-            str(int(plant_quorum)), kinematics, networks)
+            str(int(plant_quorum)), kinematics, networks, networks_hash)
 
 
 def key_of(row: dict[str, str]) -> tuple[str, ...]:
@@ -362,8 +375,10 @@ _SWEEP_V0 = ("gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
 _RECORDS_V1 = ("env_seed", "gait", "size_ratio", "stone_side_cm", "method", "adjust", "alpha",
                "beta", "success", "iterations", "verification_rollouts", "verification_calls",
                "wall_seconds", "contact_error_cm", "plan", "device", "commit")
+#: The schema before the networks' fingerprint (filled in from the row's commit, ``_hash_at``).
+_RECORDS_V4 = tuple(f for f in FIELDS if f != "networks_hash")
 #: The schema before the first candidate's iteration (not recorded: left empty).
-_RECORDS_V3 = tuple(f for f in FIELDS if f != "first_candidate_iteration")
+_RECORDS_V3 = tuple(f for f in _RECORDS_V4 if f != "first_candidate_iteration")
 #: The schema before network sets (every search used the networks trained on the ideal plant).
 _RECORDS_V2 = tuple(f for f in _RECORDS_V3 if f != "networks")
 
@@ -372,7 +387,8 @@ def upgrade(path: str | Path) -> int:
     """Rewrites a CSV of an earlier schema in this one (method labels "dyn+adjust" become
     method "dyn" with adjust True; the setting fields added since get what those searches
     ran with: the ideal plant, one plant, the compact envelope, the networks trained on the
-    ideal plant; other missing fields empty); returns the rows converted (0 for a file already in this schema). A file of an
+    ideal plant; the networks' fingerprint from the row's commit, ``_hash_at``; other missing
+    fields empty); returns the rows converted (0 for a file already in this schema). A file of an
     unknown header is a one-line ValueError."""
     path = Path(path)
     with path.open() as f:
@@ -381,7 +397,7 @@ def upgrade(path: str | Path) -> int:
         rows = list(reader)
     if header == FIELDS:
         return 0
-    if header not in (_CLI_V0, _SWEEP_V0, _RECORDS_V1, _RECORDS_V2, _RECORDS_V3):
+    if header not in (_CLI_V0, _SWEEP_V0, _RECORDS_V1, _RECORDS_V2, _RECORDS_V3, _RECORDS_V4):
         raise ValueError(f"{path}: unknown CSV header {','.join(header)}")
     out = []
     for r in rows:
@@ -389,6 +405,8 @@ def upgrade(path: str | Path) -> int:
         r["method"] = r["method"].split("+")[0]
         if "stone_side_cm" not in r:
             r["stone_side_cm"] = f"{100 * float(r['size_ratio']) * _BASE_SIDE:.2f}"
+        r["networks_hash"] = _hash_at(r.get("commit", ""), r["gait"], r["networks"], r["method"],
+                                      r["adjust"] == "True")
         out.append([r.get(f, "") for f in FIELDS])
     tmp = path.with_suffix(path.suffix + ".tmp")
     with tmp.open("w", newline="") as f:
@@ -397,6 +415,59 @@ def upgrade(path: str | Path) -> int:
         w.writerows(out)
     tmp.replace(path)
     return len(out)
+
+
+@functools.lru_cache(maxsize=None)
+def _hash_at(commit_id: str, gait: str, networks: str, method: str, adjust: bool) -> str:
+    """The networks' fingerprint (``networks.fingerprint``) of a search that ran at
+    ``commit_id`` ("+dirty" read as the commit: uncommitted checkpoints cannot be known), from
+    the checkpoint files that commit holds. Before the network sets (cfb3586) the shipped
+    checkpoints, ``assets/checkpoints/GAIT``, were the set now called ``ideal``. A row without
+    a commit (the files before the commit was recorded) gets its set's files as they are now,
+    the networks its set is named for; a directory outside the repository, its files if it is
+    there; otherwise (a commit git does not know, a checkpoint not in that commit) ""
+    (unknown)."""
+    from mjxplan import networks as networks_lib
+    sha = commit_id.split("+")[0]
+    if sha in ("", "unknown"):
+        try:
+            return networks_lib.fingerprint(gait, networks, method, adjust)
+        except networks_lib.CheckpointError:
+            return ""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        known = subprocess.run(["git", "cat-file", "-e", f"{sha}^{{commit}}"], cwd=root,
+                               capture_output=True).returncode == 0
+    except OSError:                                             # no git
+        known = False
+    files: list[tuple[str, bytes]] = []
+    for kind in networks_lib.kinds_used(method, adjust):
+        candidates = [Path(networks_lib.default_checkpoint(gait, kind, networks)).resolve()]
+        if networks == "ideal":
+            candidates.append(networks_lib.default_checkpoint(gait, kind, "randomized"))
+        if not candidates[0].is_relative_to(root):
+            if not candidates[0].is_dir():
+                return ""
+            files += networks_lib.checkpoint_files(candidates[0], kind)
+            continue
+        got = known and next((g for g in (_git_files(root, sha, p, kind) for p in candidates)
+                              if g), [])
+        if not got:
+            return ""
+        files += got
+    return networks_lib.digest(files)
+
+
+def _git_files(root: Path, sha: str, path: Path, name: str) -> list[tuple[str, bytes]]:
+    """The files under ``path`` (inside the repository ``root``) at commit ``sha``, as
+    ``networks.digest``'s pairs named ``NAME/relative path`` (none: not in that commit)."""
+    rel = Path(path).resolve().relative_to(root).as_posix()
+    listing = subprocess.run(["git", "ls-tree", "-r", "--name-only", sha, "--", rel], cwd=root,
+                             capture_output=True, text=True)
+    names = [n for n in listing.stdout.splitlines() if n.startswith(rel + "/")]
+    return [(f"{name}/{n[len(rel) + 1:]}",
+             subprocess.run(["git", "show", f"{sha}:{n}"], cwd=root, capture_output=True,
+                            check=True).stdout) for n in names]
 
 
 def merge(out: str | Path, inputs: Iterable[str | Path]) -> int:

@@ -9,19 +9,22 @@ import sys
 import pytest
 
 from experiments import heuristics, stone_size_sweep, sweep
-from mjxplan import records
+from mjxplan import networks, records
 
 
-def _rows(path, cell, outcomes, plant=None):
+def _rows(path, cell, outcomes, plant=None, networks_hash=None):
     """Writes one record per (seed, success, rollouts, seconds, error cm) like sweep.run (in
-    the cell's experiment setting, on ``plant`` where given)."""
+    the cell's experiment setting, on ``plant`` where given, with the shipped networks or
+    those of ``networks_hash``)."""
     e = cell.experiment
     for seed, ok, rollouts, seconds, err in outcomes:
         records.append(path, records.SearchRecord(
             seed, cell.gait, cell.size_ratio, cell.pruning, cell.adjust, cell.alpha, cell.beta,
             ok, 3, rollouts, rollouts, seconds, float(err) if err else math.nan, device="cpu",
             plant=plant or e.plant, plants=e.plants or 1, plant_quorum=e.plant_quorum or 1,
-            kinematics=e.kinematics, networks=e.networks))
+            kinematics=e.kinematics, networks=e.networks,
+            networks_hash=networks_hash or networks.fingerprint(cell.gait, e.networks,
+                                                                cell.pruning, cell.adjust)))
 
 
 def test_summary_means_are_over_successful_searches(tmp_path):
@@ -51,6 +54,22 @@ def test_tables_from_the_csv(tmp_path):
     table = heuristics.table(tmp_path / "heuristics.csv", {0}, 0.5, "dyn+adjust")
     assert "| α=0.4, β=0.2 (ours, 1) | 100% | 2.00 | 1.50 | 3.0 | 0.30 |" in table
     assert "| α=0.4, β=0.2 (paper) | 52% | 3.11 | 13.90 | 513.4 | 1.16 |" in table
+
+
+def test_rows_of_other_networks_stay_out_and_are_searched_again(tmp_path, capsys):
+    """A row whose networks_hash is not the shipped checkpoints' (a network set retrained
+    since) is left out of the table, said so, and its key is not the cell's: a rerun
+    searches it again."""
+    path = tmp_path / "stone_size_sweep.csv"
+    cell = sweep.Cell("jump", 0.5, "dyn+adjust")
+    _rows(path, cell, [(0, True, 2, 1.5, "0.3")])
+    _rows(path, cell, [(1, False, 9, 9.0, "")], networks_hash="0123456789ab")
+    text = stone_size_sweep.report(path, {0, 1}, tmp_path)
+    assert "| jump | dyn+adjust | 7.0 | 1 | 100 | 2.00 | 1.50 | 3 | 0.30 | - |" in text
+    assert "left out 1 rows" in capsys.readouterr().err
+    assert cell.setting.networks_hash == networks.fingerprint("jump", "ideal", "dyn", True)
+    done = records.done_keys(path)
+    assert cell.setting.key(0) in done and cell.setting.key(1) not in done
 
 
 def test_policy_rows_join_the_sweep_table(tmp_path):

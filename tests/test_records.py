@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from mjxplan import records
+from mjxplan import networks, records
 from mjxplan.search import SearchResult
 
 
@@ -114,11 +114,27 @@ def test_earlier_files_convert_once(tmp_path, capsys):
         "verification_calls,wall_seconds,contact_error_cm,plant_success,plan,device,commit\n"
         "7,jump,0.5,7.00,dyn,True,0.2,0.4,nominal,8,6,paper,randomized,1,3,2,2,9.0,0.5,0.75,"
         "\"[[1, 2, 3, 4]]\",cpu,abc\n")
+    before_hash = tmp_path / "v4.csv"             # the schema before the networks' fingerprint
+    header = ",".join(records._RECORDS_V4)
+    before_hash.write_text(
+        f"{header}\n"
+        "8,jump,0.5,7.00,dyn,True,0.2,0.4,nominal,1,1,paper,randomized,1,3,1,2,2,9.0,0.5,1.0,"
+        "\"[[1, 2, 3, 4]]\",cpu,\n"
+        "9,jump,0.5,7.00,kin,True,0.2,0.4,nominal,1,1,paper,randomized,1,3,1,2,2,9.0,0.5,1.0,"
+        "\"[[1, 2, 3, 4]]\",cpu,abc\n"
+        "10,jump,0.5,7.00,kin,False,0.2,0.4,nominal,1,1,paper,randomized,0,3,,2,2,9.0,,,,cpu,"
+        "abc\n")
     with pytest.raises(ValueError, match="python -m mjxplan.records upgrade"):
         records.read(sweep_v0)
     assert records.main(["upgrade", str(sweep_v0), str(cli_v0), str(before_plants),
-                         str(before_networks), str(before_first)]) == 0
+                         str(before_networks), str(before_first), str(before_hash)]) == 0
+    # no commit: its set's files as they are now; a commit git does not know: unknown; no
+    # networks loaded (kin without adjustment): none
+    f, g, h = records.records(before_hash)
+    assert f.networks_hash == networks.fingerprint("jump", "randomized", "dyn", True) != ""
+    assert (g.networks_hash, h.networks_hash) == ("", "")
     a, = records.records(sweep_v0)
+    assert a.networks_hash == networks.fingerprint("jump", "ideal", "dyn", True)
     assert (a.method, a.adjust, a.env_seed, a.plan) == ("dyn", True, 3, None)
     # searches before plants verified on the ideal plant alone, in the compact envelope
     assert (a.plant, a.plants, a.plant_quorum, a.kinematics) == ("ideal", 1, 1, "compact")

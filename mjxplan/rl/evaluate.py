@@ -15,7 +15,8 @@ Each episode appends a row in the records schema (``mjxplan/records.py``) so the
 and table can draw the policy as one more method: method ``ppo``, adjust False, alpha = beta =
 0, ``iterations``, ``verification_rollouts`` and ``verification_calls`` 0 (a policy does not
 search), ``contact_error_cm`` and ``plan`` empty, ``plant_success`` 1 or 0, ``kinematics``
-``none``, ``networks`` the policy's label (``--label``, default its directory's name),
+``none``, ``networks`` the policy's label (``--label``, default its directory's name), ``networks_hash``
+the fingerprint of its newest checkpoint's files,
 ``wall_seconds`` the batch's simulation time divided by its episodes (compilation apart),
 ``gait`` the panel it is compared in (``--gait``, default trot: the paper compares its policy
 with the trot; the policy picks its own gait). A rerun skips the rows already in ``--out``.
@@ -35,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxplan import cli
+from mjxplan import networks as networks_lib
 from mjxplan import plant as plant_lib
 from mjxplan import records
 from mjxplan import terrain as terrain_lib
@@ -113,8 +115,11 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
                                      layout="experiments", off_top_margin=0.0)
     env = env_lib.SteppingStones(env_config)
     length = episode_length or int(meta["ppo"]["episode_length"])
+    # The policy's fingerprint: its newest checkpoint's files (another after more training).
+    policy_hash = networks_lib.digest(networks_lib.checkpoint_files(
+        train_lib.checkpoint_dir(policy_dir) / str(meta["env_steps"]), "policy"))
     setting = records.Setting(gait, 0.0, METHOD, False, plant=plant, plants=1, plant_quorum=1,
-                              kinematics=KINEMATICS, networks=label)
+                              kinematics=KINEMATICS, networks=label, networks_hash=policy_hash)
     done = records.done_keys(out) if out is not None else set()
     todo = [(r, s) for r in ratios for s in seeds
             if dataclasses.replace(setting, size_ratio=r).key(s) not in done]
@@ -156,7 +161,8 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
                     verification_rollouts=0, verification_calls=0, wall_seconds=wall,
                     contact_error_cm=math.nan, plan=None, device=records.device_kind(),
                     commit=records.commit(), plant=plant, plants=1, plant_quorum=1,
-                    kinematics=KINEMATICS, plant_success=float(ep.success), networks=label))
+                    kinematics=KINEMATICS, plant_success=float(ep.success), networks=label,
+                    networks_hash=policy_hash))
         n_ok = int(np.sum(success[:len(batch)]))
         progress(f"ratio {batch[0][0]:g}..{batch[-1][0]:g}: {n_ok}/{len(batch)} succeeded "
                  f"({wall:.2f} s per episode)")

@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
                                       plants=batching.plants)
         setting = records.Setting(args.gait, args.size_ratio, args.method, args.adjust,
                                   args.alpha, args.beta, config.plant, config.plants,
-                                  config.quorum, search_config.kinematics_name, config.networks)
+                                  config.quorum, search_config.kinematics_name,
+                                  config.networks).fingerprinted()
         todo = []
         for seed, terrain in terrains:
             if seed is not None and setting.key(seed) in done:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import dataclasses
 
 from mjxplan import gait as gait_lib
-from mjxplan import networks
 from mjxplan import verify as verify_lib
 from mjxplan.search.kinematics import KinematicLimits
 
