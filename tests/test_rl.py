@@ -243,7 +243,7 @@ def test_evaluation_writes_valid_records(untrained, fns, tmp_path, capsys):
         assert r.plant == "nominal" and r.gait == "trot" and r.iterations == 0
         assert r.networks == out.name and r.kinematics == "none" and r.plan is None
         assert math.isnan(r.contact_error_cm) and r.plant_success == float(r.success)
-        assert r.wall_seconds > 0 and r.device
+        assert r.wall_seconds > 0 and r.device and len(r.networks_hash) == 12
     capsys.readouterr()
     assert eval_lib.main(argv) == 0                            # resumable: nothing new
     assert "nothing to do" in capsys.readouterr().out
@@ -266,10 +266,27 @@ def _one_line_error(main, argv, capsys):
     (["--plant", "robot"], "plant"),
     (["--num-envs", "3"], "num_envs"),
     (["--progress-speed-cap", "0"], "progress_speed_cap"),
+    (["--policy-distribution", "gauss"], "policy_distribution"),
+    (["--init-noise-std", "0"], "init_noise_std"),
 ])
 def test_train_bad_options(tmp_path, capsys, extra, words):
     argv = ["--out", str(tmp_path / "r"), "--steps", "40", *TINY, *extra]
     assert words in _one_line_error(train_lib.main, argv, capsys)
+
+
+def test_normal_policy_starts_at_its_noise_std():
+    """``--policy-distribution normal``: a Gaussian policy whose standard deviation is a
+    learned parameter starting at ``init_noise_std`` (the default tanh-normal's scale comes
+    from the network, about 0.69 at the start)."""
+    ppo = train_lib.PPOConfig(policy_distribution="normal", init_noise_std=0.25,
+                              policy_hidden="8", value_hidden="8")
+    net = train_lib.make_networks(20, ppo)
+    params = net.policy_network.init(jax.random.PRNGKey(0))
+    normalizer = train_lib.running_statistics.init_state(
+        jax.ShapeDtypeStruct((20,), jnp.float32))
+    mean, std = net.policy_network.apply(normalizer, params, jnp.zeros((3, 20)))
+    assert mean.shape == std.shape == (3, env_lib.ACTION_SIZE)
+    assert np.allclose(std, 0.25, rtol=1e-5)
 
 
 def test_chunk_episode_means_and_progress_line():

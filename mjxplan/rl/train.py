@@ -93,6 +93,13 @@ class PPOConfig:
       normalize_observations: running mean / std normalisation of observations.
       policy_hidden: policy MLP layer sizes, comma-separated.
       value_hidden: value MLP layer sizes, comma-separated.
+      policy_distribution: ``tanh_normal`` (brax's default: the network outputs each joint's
+        mean and scale, the scale softplus(raw) starting near 0.69 before the tanh) or
+        ``normal`` (a Gaussian whose standard deviation is a learned parameter per joint,
+        state-independent, starting at ``init_noise_std``; actions clipped to [-1, 1] by the
+        environment).
+      init_noise_std: the ``normal`` policy's initial standard deviation (in action units,
+        times ``action_scale`` rad); unused by ``tanh_normal``.
       steps_per_chunk: training steps between checkpoints (one compiled call).
       seed: PRNG seed of networks, rollouts and episodes.
     """
@@ -113,6 +120,8 @@ class PPOConfig:
     normalize_observations: bool = True
     policy_hidden: str = "512,256,128"
     value_hidden: str = "512,256,128"
+    policy_distribution: str = "tanh_normal"
+    init_noise_std: float = 1.0
     steps_per_chunk: int = 5
     seed: int = 0
 
@@ -153,7 +162,16 @@ def check_ppo(c: PPOConfig) -> PPOConfig:
             raise ValueError(f"{f} must be a finite number >= 0, got {v}")
     layer_sizes(c.policy_hidden, "policy_hidden")
     layer_sizes(c.value_hidden, "value_hidden")
+    if c.policy_distribution not in POLICY_DISTRIBUTIONS:
+        raise ValueError(f"unknown policy_distribution {c.policy_distribution!r}; expected "
+                         f"one of {', '.join(POLICY_DISTRIBUTIONS)}")
+    if not (math.isfinite(c.init_noise_std) and c.init_noise_std > 0):
+        raise ValueError(f"init_noise_std must be a positive number, got {c.init_noise_std}")
     return c
+
+
+#: The policy's action distributions (``PPOConfig.policy_distribution``).
+POLICY_DISTRIBUTIONS = ("tanh_normal", "normal")
 
 
 @struct.dataclass
@@ -174,12 +192,15 @@ class TrainingState:
 
 
 def make_networks(observation_size: int, ppo: PPOConfig) -> ppo_networks.PPONetworks:
-    """brax's PPO networks for ``ppo``'s layer sizes (tanh-normal policy)."""
+    """brax's PPO networks for ``ppo``'s layer sizes and action distribution (a ``normal``
+    policy's standard deviation a learned log-parameter, so it stays positive)."""
     normalize = running_statistics.normalize if ppo.normalize_observations else lambda x, y: x
     return ppo_networks.make_ppo_networks(
         observation_size, env_lib.ACTION_SIZE, preprocess_observations_fn=normalize,
         policy_hidden_layer_sizes=layer_sizes(ppo.policy_hidden, "policy_hidden"),
-        value_hidden_layer_sizes=layer_sizes(ppo.value_hidden, "value_hidden"))
+        value_hidden_layer_sizes=layer_sizes(ppo.value_hidden, "value_hidden"),
+        distribution_type=ppo.policy_distribution, noise_std_type="log",
+        init_noise_std=ppo.init_noise_std)
 
 
 def make_optimizer(ppo: PPOConfig) -> optax.GradientTransformation:
