@@ -45,11 +45,11 @@ def parse_noise(text: str) -> tuple[str, float]:
     return kind, s
 
 
-def measure(env: env_lib.SteppingStones, noise: tuple[str, float], episodes: int,
+def measure(env: env_lib.SteppingStones, reset, noise: tuple[str, float], episodes: int,
             actions: int, seed: int) -> dict:
-    """The failure statistics of ``episodes`` standing episodes under ``noise`` alone."""
+    """The failure statistics of ``episodes`` standing episodes under ``noise`` alone
+    (``reset``: ``jax.jit(jax.vmap(env.reset))``, compiled once for every noise)."""
     kind, scale = noise
-    reset = jax.jit(jax.vmap(env.reset))
     step = env.batched_step()
     state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
     key = jax.random.PRNGKey(seed + 1)
@@ -98,9 +98,10 @@ def main(argv=None) -> int:
     except ValueError as e:
         p.error(str(e))
     env = env_lib.SteppingStones(config)
+    reset = jax.jit(jax.vmap(env.reset))
     rows = []
     for noise in noises:
-        r = measure(env, noise, args.episodes, args.actions, args.seed)
+        r = measure(env, reset, noise, args.episodes, args.actions, args.seed)
         share = lambda n: f"{100 * n / args.episodes:.0f}"         # noqa: E731
         rows.append([f"{noise[0]}:{noise[1]:g}", args.episodes,
                      share(r["failed"]), *(share(r["causes"][c]) for c in

@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime
+import functools
 import math
 import os
 import signal
@@ -127,9 +128,10 @@ class Cell:
         return (self.gait, f"{self.size_ratio:g}", self.method, f"{self.alpha:g}",
                 f"{self.beta:g}")
 
-    @property
+    @functools.cached_property
     def setting(self) -> records.Setting:
-        """The cell's search setting (its records' shared fields; K decided, ``resolved``)."""
+        """The cell's search setting (its records' shared fields; K decided, ``resolved``),
+        the networks' fingerprint read once per cell."""
         e = self.experiment
         if e.plants is None or e.plant_quorum is None:
             raise ValueError("resolve the experiment setting's K first (ExperimentSetting."
@@ -170,13 +172,15 @@ def setting_rows(csv_path: Path, setting: ExperimentSetting) -> list[dict]:
         raise ValueError(f"{csv_path} holds rows of several K ({plants_of(mine)}) for the "
                          f"{setting.name} setting; choose one with --plants K")
     current = current_networks(mine, setting.networks)
-    stale = [r for r in mine if r["networks_hash"] != current[_nets_key(r)]]
+    fresh, stale = [], []
+    for r in mine:
+        (fresh if r["networks_hash"] == current[_nets_key(r)] else stale).append(r)
     if stale:
         cells = sorted({" ".join(row_key(r)[:3]) for r in stale})
         print(f"{csv_path}: left out {len(stale)} rows searched with other checkpoints than "
               f"the {setting.networks} networks' now (networks_hash): {'; '.join(cells)}",
               file=sys.stderr)
-    return [r for r in mine if r["networks_hash"] == current[_nets_key(r)]]
+    return fresh
 
 
 def _nets_key(row: dict) -> tuple[str, str, bool]:

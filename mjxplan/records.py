@@ -4,9 +4,9 @@ A ``SearchRecord`` is one search: its setting (gait, stone size, method, adjustm
 weights, the plant it was verified on, robust verification's plants and quorum, the kinematic
 envelope, the network set and the fingerprint of the checkpoints it loaded), its outcome
 (success, iterations, the first candidate's iteration, verification rollouts and calls, wall
-time, contact error, the fraction of its plants the plan succeeded on, the stone plan) and where it ran (device, commit). Records are rows of a CSV with the
-header ``FIELDS``; ``append`` writes one under an exclusive lock, so several processes may fill
-one file, and ``done_keys`` gives what a rerun skips (the resume key ``key``). A search that ran
+time, contact error, the fraction of its plants the plan succeeded on, the stone plan) and
+where it ran (device, commit). Records are rows of a CSV with the header ``FIELDS``;
+``append`` writes one under an exclusive lock, so several processes may fill one file, and ``done_keys`` gives what a rerun skips (the resume key ``key``). A search that ran
 twice (overlapping processes) counts once: ``unique`` keeps the first.
 
 ``plan_json`` is the plan file of one search (``schema`` ``mjxplan.plan/1``).
@@ -442,9 +442,9 @@ def _hash_at(commit_id: str, gait: str, networks: str, method: str, adjust: bool
         known = False
     files: list[tuple[str, bytes]] = []
     for kind in networks_lib.kinds_used(method, adjust):
-        candidates = [Path(networks_lib.default_checkpoint(gait, kind, networks)).resolve()]
+        candidates = [networks_lib.default_checkpoint(gait, kind, networks).resolve()]
         if networks == "ideal":
-            candidates.append(networks_lib.default_checkpoint(gait, kind, "randomized"))
+            candidates.append(networks_lib.default_checkpoint(gait, kind, "randomized").resolve())
         if not candidates[0].is_relative_to(root):
             if not candidates[0].is_dir():
                 return ""
@@ -459,9 +459,10 @@ def _hash_at(commit_id: str, gait: str, networks: str, method: str, adjust: bool
 
 
 def _git_files(root: Path, sha: str, path: Path, name: str) -> list[tuple[str, bytes]]:
-    """The files under ``path`` (inside the repository ``root``) at commit ``sha``, as
-    ``networks.digest``'s pairs named ``NAME/relative path`` (none: not in that commit)."""
-    rel = Path(path).resolve().relative_to(root).as_posix()
+    """The files under the resolved ``path`` (inside the repository ``root``) at commit
+    ``sha``, as ``networks.digest``'s pairs named ``NAME/relative path`` (none: not in that
+    commit)."""
+    rel = path.relative_to(root).as_posix()
     listing = subprocess.run(["git", "ls-tree", "-r", "--name-only", sha, "--", rel], cwd=root,
                              capture_output=True, text=True)
     names = [n for n in listing.stdout.splitlines() if n.startswith(rel + "/")]
