@@ -19,7 +19,8 @@
 #           K = 16, paper envelope; experiments/results/realistic, results.tar.gz: exp/ too)
 #   robustness  issue 21's plan robustness: the found plans of EXP_SETTING's CSVs (say
 #           EXP_SETTING=realistic) re-verified on 64 fresh randomized plants
-#           (experiments.robustness) until the deadline
+#           (experiments.robustness) until the deadline; ROB_ARGS: more options (say
+#           "--batch-plans 128": a call of 128 x 64 rollouts)
 #   search  benchmarks.search: seeds 0-99 in one process (jump, ratio 0.50, dyn + adjust,
 #           alpha 0.2, beta 0.4), seeds 0-9 one at a time (per-environment wall time), with
 #           8 and with 1 candidate per verification call
@@ -54,7 +55,10 @@ R=/tmp/res; mkdir -p $R/exp
 if [ "${EXP_SETTING:-ideal}" = realistic ]; then EXP_DIR=experiments/results/realistic
 else EXP_DIR=experiments/results/gpu; fi
 EXP_ARGS="--setting ${EXP_SETTING:-ideal} $EXP_ARGS"
-cp $EXP_DIR/*.csv $R/exp/ 2>/dev/null
+# a warm machine keeps /tmp/res between calls: the experiment CSVs a call starts from are the
+# setting's committed ones, never an earlier call's of another setting (each call returned its
+# own in its archive)
+rm -f $R/exp/*.csv; cp $EXP_DIR/*.csv $R/exp/ 2>/dev/null
 # written aside (one name per process: phases pack from parallel chains) and moved, so a
 # call stopped mid-pack still returns the last whole archive
 pack() { tar czf $OUT/.results.$BASHPID -C $R . && mv $OUT/.results.$BASHPID $OUT/results.tar.gz; }
@@ -233,7 +237,7 @@ rl)
 robustness)
   for f in stone_size_sweep heuristics; do
     [ -f $R/exp/$f.csv ] && timeout $(left) python3 -m experiments.robustness \
-      --results $R/exp/$f.csv > $R/robustness_$f.txt 2>&1
+      --results $R/exp/$f.csv $ROB_ARGS > $R/robustness_$f.txt 2>&1
     pack
   done ;;
 search_more)

@@ -74,6 +74,11 @@ def measured_with(results: str | Path) -> set[tuple[int, int]]:
     return {(int(r["robustness_plants"]), int(r["plant_seed"])) for r in read_rows(results)}
 
 
+def measured_on(results: str | Path) -> list[str]:
+    """The devices the robustness file of ``results`` was measured on (sorted; none: empty)."""
+    return sorted({r["device"] for r in read_rows(results)})
+
+
 def mean_robustness(rows: list[dict], measured: dict[tuple[str, ...], float]) -> float:
     """The mean robustness of the successful ``rows`` that have a measurement (NaN: none)."""
     vals = [measured[records.key_of(r)] for r in rows

@@ -107,8 +107,10 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
             c[k].append(values[k] if searched or k == "success_pct" else float("nan"))
     text = ("\n".join(lines) + f"\n\n{experiment.describe()} ({sweep.plants_of(searched_rows)})."
             f" {sweep.footer(csv_path, 'Sweep')} Plan robustness: the found plans' mean share "
-            f"of {k_rob} fresh randomized plants they succeed on "
-            f"(python -m experiments.robustness --results {csv_path}; - where not measured).\n")
+            f"of {k_rob} fresh randomized plants they succeed on, of those measured "
+            f"(python -m experiments.robustness --results {csv_path}; measured on "
+            f"{', '.join(robustness.measured_on(csv_path)) or 'none so far'}; - where not "
+            f"measured).\n")
     if policy:
         text += (f"\nPolicy rows ({POLICY_METHOD}): {policy_csv}, "
                  f"{', '.join(sorted({r['networks'] for r in policy}))}, "
