@@ -93,8 +93,8 @@ def parse_variant(text: str, num_searches: int, batch_envs: int | None,
 def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
                 max_candidates: int | None, max_rollouts: int | None = None,
                 max_iterations: int | None = None,
-                max_idle_iterations: int | None = None, prune_failed_prefix: bool = False
-                ) -> tuple[list[records.SearchRecord], float, str]:
+                max_idle_iterations: int | None = None, prune_failed_prefix: bool = False,
+                overlap: bool = True) -> tuple[list[records.SearchRecord], float, str]:
     """Searches the seeds of variant ``text`` missing from ``out/results.csv``; returns the
     variant's records over ``seeds``, this process's search time (compilation apart; NaN when
     stopped) and why it stopped early ("" when it did not: a SIGTERM, ``Stopped``, or Ctrl-C
@@ -112,7 +112,8 @@ def run_variant(text: str, seeds: list[int], out: Path, batch_envs: int | None,
     t0, stopped = time.perf_counter(), ""
     try:
         planner.search_all(terrains, config, batching.batch_envs,
-                           lambda i, r: records.append(csv_path, setting.record(r, todo[i])))
+                           lambda i, r: records.append(csv_path, setting.record(r, todo[i])),
+                           overlap)
     except (Stopped, KeyboardInterrupt) as e:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)      # a second one: write the table
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -190,6 +191,9 @@ def main(argv=None) -> None:
                    help="after a rejected candidate, prune its plan up to the transition where "
                         "it failed on the first plant (SearchConfig.prune_failed_prefix; "
                         "default: off, the paper's setting)")
+    p.add_argument("--no-lock-step-overlap", dest="overlap", action="store_false",
+                   help="in lock step, run no search while a verification call is in flight "
+                        "(Planner.search_many overlap; the same results, for timing)")
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
     seeds = cli.parse_seeds(args.seeds, "--seeds")
@@ -200,7 +204,7 @@ def main(argv=None) -> None:
         res, run_s, why = run_variant(text, seeds, Path(args.out) / text.replace(":", "_"),
                                       args.batch_envs, args.max_candidates, args.max_rollouts,
                                       args.max_iterations, args.max_idle_iterations,
-                                      args.prune_failed_prefix)
+                                      args.prune_failed_prefix, args.overlap)
         if why:
             stopped = (f"STOPPED ({why}) during {text}: its row holds the {len(res)} of "
                        f"{len(seeds)} seeds its CSV has (partial), later variants did not run; ")
@@ -224,7 +228,8 @@ def main(argv=None) -> None:
               f"{args.max_rollouts or 'none'}; max-iterations "
               f"{args.max_iterations or 'default'}; max-idle-iterations "
               f"{args.max_idle_iterations or 'none'}; prune-failed-prefix "
-              f"{'on' if args.prune_failed_prefix else 'off'}"
+              f"{'on' if args.prune_failed_prefix else 'off'}; lock-step overlap "
+              f"{'on' if args.overlap else 'off'}"
               "; run s: the whole process's search time without compilation (seeds run in "
               "lock step overlap, so it is less than the sum of per-seed walls); "
               "per-seed CSVs under " + args.out + "."))

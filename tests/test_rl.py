@@ -268,6 +268,8 @@ def _one_line_error(main, argv, capsys):
     (["--progress-speed-cap", "0"], "progress_speed_cap"),
     (["--policy-distribution", "gauss"], "policy_distribution"),
     (["--init-noise-std", "0"], "init_noise_std"),
+    (["--policy-init-scale", "-1"], "policy_init_scale"),
+    (["--observation-clip", "-1"], "observation_clip"),
 ])
 def test_train_bad_options(tmp_path, capsys, extra, words):
     argv = ["--out", str(tmp_path / "r"), "--steps", "40", *TINY, *extra]
@@ -287,6 +289,28 @@ def test_normal_policy_starts_at_its_noise_std():
     mean, std = net.policy_network.apply(normalizer, params, jnp.zeros((3, 20)))
     assert mean.shape == std.shape == (3, env_lib.ACTION_SIZE)
     assert np.allclose(std, 0.25, rtol=1e-5)
+
+
+@pytest.mark.parametrize("distribution", train_lib.POLICY_DISTRIBUTIONS)
+def test_untrained_policy_stands_once_observations_are_normalised(env, fns, distribution):
+    """The environment's first observations, normalised, leave the untrained policy's mean
+    action near the standing pose (the output layer initialised times ``policy_init_scale``,
+    the normalised observations clipped at ``observation_clip``). With brax's own
+    initialisation and no clip it is not (the GPU runs of 2026-12-21/22: every episode failed
+    from the first training step): a dimension that barely moves over the resets is
+    normalised into the hundreds."""
+    obs = fns[0](jax.random.split(jax.random.PRNGKey(5), 64)).obs
+    out = {}
+    for name, extra in (("ours", {}), ("brax", train_lib.LEGACY_PPO)):
+        ppo = train_lib.PPOConfig(policy_distribution=distribution, init_noise_std=0.1,
+                                  **extra)
+        net = train_lib.make_networks(env.observation_size, ppo)
+        ts = train_lib.init_state(net, ppo, env.observation_size, jax.random.PRNGKey(0))
+        norm = train_lib.running_statistics.update(ts.normalizer_params, obs)
+        policy = train_lib.ppo_networks.make_inference_fn(net)(
+            (norm, ts.params.policy, ts.params.value), deterministic=True)
+        out[name] = float(jnp.abs(policy(obs, jax.random.PRNGKey(0))[0]).mean())
+    assert out["ours"] < 0.05 and out["brax"] > 0.5, out
 
 
 def test_chunk_episode_means_and_progress_line():

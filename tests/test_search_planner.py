@@ -93,6 +93,25 @@ def test_search_many_matches_one_by_one(planner):
     _check_lock_step(planner, (2,))
 
 
+def test_search_many_without_overlap_gives_the_same_results(planner):
+    """With no search run while a call is in flight (``overlap=False``, a timing option) the
+    lock step gives the same plans, iterations and rollouts, and runs no chunk during a call."""
+    near, far = (terrain_lib.from_json(one_step_terrain(f)) for f in (0.0, 1.0))
+    planner.compile_many(near, 2)
+    other = SearchConfig(method="kin", max_iterations=150)
+    terrains, configs = [near, far, near], [KIN, other, KIN]
+    runs = {}
+    for overlap in (True, False):
+        before = planner.lock_step_stats["overlapped_chunks"]
+        runs[overlap] = planner.search_many(terrains, configs, overlap=overlap)
+        if not overlap:
+            assert planner.lock_step_stats["overlapped_chunks"] == before
+    for a, b in zip(runs[True], runs[False]):
+        assert (a.success, a.iterations, a.verification_rollouts) == \
+            (b.success, b.iterations, b.verification_rollouts)
+        np.testing.assert_array_equal(a.plan, b.plan)
+
+
 @pytest.mark.slow
 def test_search_many_takes_the_smallest_compiled_batch(planner):
     """As above with batches of 2 and 1 compiled: the last round runs in the batch of 1."""

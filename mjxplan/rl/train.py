@@ -91,6 +91,11 @@ class PPOConfig:
       reward_scaling: factor on rewards in the loss.
       max_grad_norm: gradient clipping by global norm (0: none).
       normalize_observations: running mean / std normalisation of observations.
+      observation_clip: normalised observations are clipped to [-clip, clip] (0: not
+        clipped). Some of ours barely move at first (the gravity direction's vertical part
+        spread 1e-4 over the first resets, so the normaliser's floor of 1e-6 made it 845) and
+        others are constant within a curriculum stage (the stone side), so unclipped they
+        reach the hundreds.
       policy_hidden: policy MLP layer sizes, comma-separated.
       value_hidden: value MLP layer sizes, comma-separated.
       policy_distribution: ``tanh_normal`` (brax's default: the network outputs each joint's
@@ -100,6 +105,13 @@ class PPOConfig:
         environment).
       init_noise_std: the ``normal`` policy's initial standard deviation (in action units,
         times ``action_scale`` rad); unused by ``tanh_normal``.
+      policy_init_scale: factor on the policy network's initial output layer (brax's
+        initialisation otherwise). Small, so that the untrained policy's mean action is near
+        the standing pose once the observation normaliser has seen data: at 1 (brax's own)
+        the first normalised update of our observations (their spreads are 0.01-0.3) gave a
+        mean |action| of 2.4, half the joints past the clip at 1, and every episode failed
+        within 20 actions from the first training step (``tanh_normal``: its scale output
+        starts at softplus(0) = 0.69 for every joint).
       steps_per_chunk: training steps between checkpoints (one compiled call).
       seed: PRNG seed of networks, rollouts and episodes.
     """
@@ -118,10 +130,12 @@ class PPOConfig:
     reward_scaling: float = 1.0
     max_grad_norm: float = 1.0
     normalize_observations: bool = True
+    observation_clip: float = 5.0
     policy_hidden: str = "512,256,128"
     value_hidden: str = "512,256,128"
     policy_distribution: str = "tanh_normal"
     init_noise_std: float = 1.0
+    policy_init_scale: float = 0.01
     steps_per_chunk: int = 5
     seed: int = 0
 
@@ -165,10 +179,16 @@ def check_ppo(c: PPOConfig) -> PPOConfig:
     if c.policy_distribution not in POLICY_DISTRIBUTIONS:
         raise ValueError(f"unknown policy_distribution {c.policy_distribution!r}; expected "
                          f"one of {', '.join(POLICY_DISTRIBUTIONS)}")
-    if not (math.isfinite(c.init_noise_std) and c.init_noise_std > 0):
-        raise ValueError(f"init_noise_std must be a positive number, got {c.init_noise_std}")
+    if not (math.isfinite(c.observation_clip) and c.observation_clip >= 0):
+        raise ValueError(f"observation_clip must be a number >= 0, got {c.observation_clip}")
+    for f in ("init_noise_std", "policy_init_scale"):
+        if not (math.isfinite(getattr(c, f)) and getattr(c, f) > 0):
+            raise ValueError(f"{f} must be a positive number, got {getattr(c, f)}")
     return c
 
+
+#: What a checkpoint written before a ``PPOConfig`` field existed was trained with.
+LEGACY_PPO = {"policy_init_scale": 1.0, "observation_clip": 0.0}
 
 #: The policy's action distributions (``PPOConfig.policy_distribution``).
 POLICY_DISTRIBUTIONS = ("tanh_normal", "normal")
@@ -194,7 +214,11 @@ class TrainingState:
 def make_networks(observation_size: int, ppo: PPOConfig) -> ppo_networks.PPONetworks:
     """brax's PPO networks for ``ppo``'s layer sizes and action distribution (a ``normal``
     policy's standard deviation a learned log-parameter, so it stays positive)."""
-    normalize = running_statistics.normalize if ppo.normalize_observations else lambda x, y: x
+    if ppo.normalize_observations:
+        normalize = functools.partial(running_statistics.normalize,
+                                      max_abs_value=ppo.observation_clip or None)
+    else:
+        normalize = lambda x, y: x                                          # noqa: E731
     return ppo_networks.make_ppo_networks(
         observation_size, env_lib.ACTION_SIZE, preprocess_observations_fn=normalize,
         policy_hidden_layer_sizes=layer_sizes(ppo.policy_hidden, "policy_hidden"),
@@ -210,12 +234,25 @@ def make_optimizer(ppo: PPOConfig) -> optax.GradientTransformation:
     return optax.chain(clip, adam) if ppo.max_grad_norm > 0 else adam
 
 
+def scale_output_layer(policy_params: dict, scale: float) -> dict:
+    """``policy_params`` (brax's policy network) with its output layer's kernel and bias
+    times ``scale``: ``Dense_0`` beside the ``MLP_0`` trunk (a ``normal`` policy with a
+    state-independent std) or the MLP's last ``hidden_N`` (``tanh_normal``)."""
+    p = dict(policy_params["params"])
+    if "Dense_0" in p:
+        name = "Dense_0"
+    else:
+        name = max((k for k in p if k.startswith("hidden_")), key=lambda k: int(k[7:]))
+    p[name] = jax.tree.map(lambda x: x * scale, p[name])
+    return {**policy_params, "params": p}
+
+
 def init_state(net: ppo_networks.PPONetworks, ppo: PPOConfig, observation_size: int,
                key: jax.Array) -> TrainingState:
     """Fresh parameters, optimizer state and normaliser (brax's initialisation)."""
     k_policy, k_value, k_train = jax.random.split(key, 3)
-    params = ppo_losses.PPONetworkParams(policy=net.policy_network.init(k_policy),
-                                         value=net.value_network.init(k_value))
+    policy = scale_output_layer(net.policy_network.init(k_policy), ppo.policy_init_scale)
+    params = ppo_losses.PPONetworkParams(policy=policy, value=net.value_network.init(k_value))
     norm = running_statistics.init_state(
         specs.Array((observation_size,), jnp.dtype("float32")))
     return TrainingState(params=params, optimizer_state=make_optimizer(ppo).init(params),
@@ -360,7 +397,8 @@ def load_policy(out: str | Path, deterministic: bool = True):
     if meta is None:
         raise CheckpointError(f"no policy checkpoint in {out} (expected {checkpoint_dir(out)})")
     try:
-        ppo, env_config = PPOConfig(**meta["ppo"]), env_lib.EnvConfig(**meta["env"])
+        ppo = PPOConfig(**{**LEGACY_PPO, **meta["ppo"]})
+        env_config = env_lib.EnvConfig(**meta["env"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"the policy checkpoint in {out} has settings this version "
                               f"cannot use ({e})") from None

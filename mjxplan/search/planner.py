@@ -262,8 +262,8 @@ class Planner:
 
     def search_many(self, terrains: Sequence[terrain_lib.Terrain],
                     configs: SearchConfig | Sequence[SearchConfig] = SearchConfig(),
-                    on_result: Callable[[int, SearchResult], None] | None = None
-                    ) -> list[SearchResult]:
+                    on_result: Callable[[int, SearchResult], None] | None = None,
+                    overlap: bool = True) -> list[SearchResult]:
         """Searches every terrain of ``terrains`` (same stone count) in lock step, as many at
         once as the largest compiled batch (``compile_lock_step``; compiled for all of them
         when none is). Each round, the candidates of every search that asks for a
@@ -279,6 +279,9 @@ class Planner:
           configs: one ``SearchConfig`` for all, or one per terrain (so cells of a sweep share
             the calls).
           on_result: ``on_result(index, result)`` as each search ends.
+          overlap: run the paused searches while a call is in flight (False: each round's
+            due searches run after the call, as before 25aa588; the same results, for
+            measuring what the overlap costs or saves).
 
         Returns:
           The results in the order of ``terrains``. A result's wall time is its own search
@@ -356,7 +359,7 @@ class Planner:
                 # while the call is in flight: the round's due searches first, then any
                 # search still paused, round robin (its next chunks); new ones take the
                 # places of those that end
-                while not call.done() and (due or searching):
+                while overlap and not call.done() and (due or searching):
                     advance(due.pop(0) if due else searching.popleft(), None)
                     stats["overlapped_chunks"] += 1
                     refill()
@@ -376,12 +379,12 @@ class Planner:
 
     def search_all(self, terrains: Sequence[terrain_lib.Terrain],
                    configs: SearchConfig | Sequence[SearchConfig], batch_envs: int,
-                   on_result: Callable[[int, SearchResult], None] | None = None
-                   ) -> list[SearchResult]:
+                   on_result: Callable[[int, SearchResult], None] | None = None,
+                   overlap: bool = True) -> list[SearchResult]:
         """Searches every terrain: one at a time (``batch_envs`` 1, or one terrain) or
         ``batch_envs`` at a time in lock step (``compile_lock_step`` + ``search_many``), as the
         entry points choose with ``cli.default_batching``. ``on_result(index, result)`` as each
-        search ends."""
+        search ends; ``overlap``: as ``search_many``'s."""
         if isinstance(configs, SearchConfig):
             configs = [configs] * len(terrains)
         if batch_envs == 1 or len(terrains) <= 1:
@@ -393,5 +396,5 @@ class Planner:
             return results
         self.compile_lock_step(terrains[0], min(batch_envs, len(terrains)),
                                list(dict.fromkeys(configs)))
-        return self.search_many(terrains, configs, on_result)
+        return self.search_many(terrains, configs, on_result, overlap)
 
