@@ -23,6 +23,7 @@ from mjxplan import geometry, records        # noqa: E402
 from mjxplan import terrain as terrain_lib   # noqa: E402
 from mjxplan.rl import env as env_lib        # noqa: E402
 from mjxplan.rl import evaluate as eval_lib  # noqa: E402
+from mjxplan.rl import policy as policy_lib  # noqa: E402
 from mjxplan.rl import train as train_lib    # noqa: E402
 
 B = 2
@@ -50,7 +51,7 @@ def untrained(tmp_path_factory):
     without training: training compiles for over 90 s on the 2-core CPU)."""
     out = tmp_path_factory.mktemp("untrained")
     cfg = env_lib.EnvConfig(ratio=0.9, layout="everywhere")
-    ppo = train_lib.PPOConfig(num_envs=4, batch_size=4, num_minibatches=2,
+    ppo = policy_lib.PPOConfig(num_envs=4, batch_size=4, num_minibatches=2,
                               policy_hidden="32,32", value_hidden="32,32", episode_length=20)
     tr = train_lib.trainer(cfg, ppo)
     train_lib.save(out, tr.init(jax.random.PRNGKey(0)), train_lib.checkpoint_meta(0, 0.0, cfg, ppo))
@@ -210,7 +211,7 @@ def test_one_ppo_iteration_checkpoints_and_resumes(run_dir):
     assert "| failure " in logs[0]
     # The optimizer state resumed: Adam counted both training steps' minibatch updates
     # (2 per step), where a fresh optimizer would count 2.
-    ppo = train_lib.PPOConfig(**doc["stages"][0]["ppo"])
+    ppo = policy_lib.PPOConfig(**doc["stages"][0]["ppo"])
     tr = train_lib.trainer(env_lib.EnvConfig(**doc["stages"][0]["env"]), ppo)
     ts, meta = train_lib.restore(out, tr.init(jax.random.PRNGKey(0)))
     counts = [int(x) for x in jax.tree.leaves(ts.optimizer_state) if np.ndim(x) == 0]
@@ -280,18 +281,18 @@ def test_normal_policy_starts_at_its_noise_std():
     """``--policy-distribution normal``: a Gaussian policy whose standard deviation is a
     learned parameter starting at ``init_noise_std`` (the default tanh-normal's scale comes
     from the network, about 0.69 at the start)."""
-    ppo = train_lib.PPOConfig(policy_distribution="normal", init_noise_std=0.25,
+    ppo = policy_lib.PPOConfig(policy_distribution="normal", init_noise_std=0.25,
                               policy_hidden="8", value_hidden="8")
-    net = train_lib.make_networks(20, ppo)
+    net = policy_lib.make_networks(20, ppo)
     params = net.policy_network.init(jax.random.PRNGKey(0))
-    normalizer = train_lib.running_statistics.init_state(
+    normalizer = policy_lib.running_statistics.init_state(
         jax.ShapeDtypeStruct((20,), jnp.float32))
     mean, std = net.policy_network.apply(normalizer, params, jnp.zeros((3, 20)))
     assert mean.shape == std.shape == (3, env_lib.ACTION_SIZE)
     assert np.allclose(std, 0.25, rtol=1e-5)
 
 
-@pytest.mark.parametrize("distribution", train_lib.POLICY_DISTRIBUTIONS)
+@pytest.mark.parametrize("distribution", policy_lib.POLICY_DISTRIBUTIONS)
 def test_untrained_policy_stands_once_observations_are_normalised(env, fns, distribution):
     """The environment's first observations, normalised, leave the untrained policy's mean
     action near the standing pose (the output layer initialised times ``policy_init_scale``,
@@ -301,13 +302,13 @@ def test_untrained_policy_stands_once_observations_are_normalised(env, fns, dist
     normalised into the hundreds."""
     obs = fns[0](jax.random.split(jax.random.PRNGKey(5), 64)).obs
     out = {}
-    for name, extra in (("ours", {}), ("brax", train_lib.LEGACY_PPO)):
-        ppo = train_lib.PPOConfig(policy_distribution=distribution, init_noise_std=0.1,
+    for name, extra in (("ours", {}), ("brax", policy_lib.LEGACY_PPO)):
+        ppo = policy_lib.PPOConfig(policy_distribution=distribution, init_noise_std=0.1,
                                   **extra)
-        net = train_lib.make_networks(env.observation_size, ppo)
-        ts = train_lib.init_state(net, ppo, env.observation_size, jax.random.PRNGKey(0))
-        norm = train_lib.running_statistics.update(ts.normalizer_params, obs)
-        policy = train_lib.ppo_networks.make_inference_fn(net)(
+        net = policy_lib.make_networks(env.observation_size, ppo)
+        ts = policy_lib.init_state(net, ppo, env.observation_size, jax.random.PRNGKey(0))
+        norm = policy_lib.running_statistics.update(ts.normalizer_params, obs)
+        policy = policy_lib.ppo_networks.make_inference_fn(net)(
             (norm, ts.params.policy, ts.params.value), deterministic=True)
         out[name] = float(jnp.abs(policy(obs, jax.random.PRNGKey(0))[0]).mean())
     assert out["ours"] < 0.05 and out["brax"] > 0.5, out

@@ -41,7 +41,8 @@ from mjxplan import plant as plant_lib
 from mjxplan import records
 from mjxplan import terrain as terrain_lib
 from mjxplan.rl import env as env_lib
-from mjxplan.rl import train as train_lib
+from mjxplan.rl import policy as policy_lib
+from mjxplan.rl.checkpoints import CheckpointError, checkpoint_dir
 
 #: The records' method of the policy's rows.
 METHOD = "ppo"
@@ -107,7 +108,7 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
              progress: Callable[[str], None] = print) -> list[Episode]:
     """Runs the policy of ``policy_dir`` on seeds x ratios; appends a records row per episode
     to ``out`` (skipping those it holds). Returns the episodes run now."""
-    policy, meta = train_lib.load_policy(policy_dir, deterministic=True)
+    policy, meta = policy_lib.load_policy(policy_dir, deterministic=True)
     plant_lib.check_kind(plant)
     label = label or Path(policy_dir).resolve().name
     # Verification's foot rule whatever the training's (off_top_margin 0: no rim allowance).
@@ -117,7 +118,7 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
     length = episode_length or int(meta["ppo"]["episode_length"])
     # The policy's fingerprint: its newest checkpoint's files (another after more training).
     policy_hash = networks_lib.digest(networks_lib.checkpoint_files(
-        train_lib.checkpoint_dir(policy_dir) / str(meta["env_steps"]), "policy"))
+        checkpoint_dir(policy_dir) / str(meta["env_steps"]), "policy"))
     setting = records.Setting(gait, 0.0, METHOD, False, plant=plant, plants=1, plant_quorum=1,
                               kinematics=KINEMATICS, networks=label, networks_hash=policy_hash)
     done = records.done_keys(out) if out is not None else set()
@@ -218,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         episodes = evaluate(args.policy, seeds, ratios, args.out, args.plant, args.gait,
                             args.label, args.episode_length, args.batch_envs)
-    except (train_lib.CheckpointError, env_lib.EnvError, terrain_lib.TerrainError) as e:
+    except (CheckpointError, env_lib.EnvError, terrain_lib.TerrainError) as e:
         p.error(str(e))
     if episodes:
         print(summary(episodes))
