@@ -228,7 +228,7 @@ rl)
   # RL_FROM: the run directory resumed (default experiments/results/ppo; none: a fresh run);
   # RL_ARGS: more mjxplan.rl.train options (e.g. "--off-top-margin 0.01"; the next fresh run:
   # "--policy-distribution normal --init-noise-std 0.1 --entropy-cost 0.001 --off-top-margin
-  # 0.01 --w-rim 0.2 --w-torque 2e-6", see the README's RL section)
+  # 0.01 --w-rim 0.2 --w-torque 2e-6 --w-action-bound 0.1", see the README's RL section)
   mkdir -p $R/ppo
   [ "${RL_FROM:-experiments/results/ppo}" != none ] && cp -r ${RL_FROM:-experiments/results/ppo}/. $R/ppo/ 2>/dev/null
   timeout $(left) python3 -m mjxplan.rl.train --out $R/ppo --steps ${RL_STEPS:-50000000} \

@@ -134,7 +134,16 @@ def test_goal_held_for_three_checks_is_success(env, fns):
     assert np.all(np.asarray(s.metrics["failure"]) == 0)
 
 
-def test_a_foot_on_a_rim_fails_unless_within_the_margin(env, fns):
+@pytest.fixture(scope="module")
+def lenient(env):
+    """The environment with a 1 cm rim margin and an action-bound penalty of 0.5: one more
+    compiled step, shared by the tests of both settings."""
+    e = env_lib.SteppingStones(dataclasses.replace(env.config, off_top_margin=0.01,
+                                                   w_action_bound=0.5))
+    return e, e.batched_step()
+
+
+def test_a_foot_on_a_rim_fails_unless_within_the_margin(env, fns, lenient):
     """The FL start stone moved forward so that its foot rests on the stone's rim, 5 mm outside
     the top face: verification's rule (the default) ends the episode, a foot off the stone
     tops; with ``off_top_margin`` 1 cm it goes on, the foot costing ``w_rim``."""
@@ -149,10 +158,29 @@ def test_a_foot_on_a_rim_fails_unless_within_the_margin(env, fns):
     assert np.all(np.asarray(a.metrics["fail_off_top"]) == 1)
     assert np.all(np.asarray(a.metrics["failure"]) == 1)
     assert np.all(np.asarray(a.metrics["reward_rim"]) == 0)
-    lenient = env_lib.SteppingStones(dataclasses.replace(env.config, off_top_margin=0.01))
-    b = lenient.batched_step()(s, zero)
+    lenient_env, lenient_step = lenient
+    b = lenient_step(s, zero)
     assert not np.any(np.asarray(b.metrics["failure"])) and not np.any(np.asarray(b.done))
-    np.testing.assert_allclose(np.asarray(b.metrics["reward_rim"]), -lenient.config.w_rim)
+    np.testing.assert_allclose(np.asarray(b.metrics["reward_rim"]), -lenient_env.config.w_rim)
+
+
+def test_actions_beyond_the_box_are_clipped_and_cost_the_action_bound_penalty(env, fns,
+                                                                                lenient):
+    """An action of 1.5 on every joint moves the robot as 1.0 does (the step clips it) and
+    costs ``w_action_bound`` * 12 * 0.5^2; an action inside the box costs nothing, and so does
+    any action at the default weight 0."""
+    reset, strict = fns
+    lenient_env, step = lenient
+    s = reset(jax.random.split(jax.random.PRNGKey(6), B))
+    inside, beyond = (jnp.full((B, env_lib.ACTION_SIZE), v) for v in (1.0, 1.5))
+    a, b = step(s, inside), step(s, beyond)
+    np.testing.assert_array_equal(np.asarray(a.pipeline_state.qpos),
+                                  np.asarray(b.pipeline_state.qpos))
+    assert np.all(np.asarray(a.metrics["reward_action_bound"]) == 0)
+    np.testing.assert_allclose(np.asarray(b.metrics["reward_action_bound"]),
+                               -lenient_env.config.w_action_bound * env_lib.ACTION_SIZE * 0.25,
+                               rtol=1e-6)
+    assert np.all(np.asarray(strict(s, beyond).metrics["reward_action_bound"]) == 0)
 
 
 class _Draws(env_lib.brax_base.Env):

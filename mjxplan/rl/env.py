@@ -49,6 +49,7 @@ on stones, no body contact, smooth actions; weights in ``EnvConfig``):
     - w_torque * mean over the physics steps of sum(torque^2)
     - w_action_rate * sum((action - previous action)^2)
     - w_rim * (feet on a stone's rim: ``off_top_margin``, 0 by default)
+    - w_action_bound * sum(max(|raw action| - 1, 0)^2)   (0 by default)
 
 where the goal base position is the goal stones' centroid less the nominal stance's (as
 ``terrain.start_qpos`` places the base on the start stones). The cap and the termination
@@ -88,7 +89,7 @@ step: ``success``, ``failure`` (0 / 1), ``progress`` (m), ``on_goal``; the failu
 may have several, and ``failure`` is 1 exactly when one is); and the reward's terms,
 weighted and signed as they enter it (``reward_progress``, ``reward_goal``,
 ``reward_success``, ``reward_termination``, ``reward_torque``, ``reward_action_rate``,
-``reward_rim``: their sum is the reward, each made finite apart, so a non-finite torque does
+``reward_rim``, ``reward_action_bound``: their sum is the reward, each made finite apart, so a non-finite torque does
 not wipe the termination penalty).
 
 Episodes are reset with a **fresh** terrain and plant (``ResampleAutoReset``), not to the
@@ -134,7 +135,8 @@ ACTION_SIZE = 12
 #: The causes of a failure, each a ``metrics`` entry ``fail_CAUSE`` (module docstring).
 FAILURE_CAUSES = ("collision", "fallen", "off_top", "nonfinite")
 #: The reward terms, each a ``metrics`` entry ``reward_TERM`` (module docstring).
-REWARD_TERMS = ("progress", "goal", "success", "termination", "torque", "action_rate", "rim")
+REWARD_TERMS = ("progress", "goal", "success", "termination", "torque", "action_rate", "rim",
+                "action_bound")
 #: The keys of ``State.metrics``, in order.
 METRICS = ("success", "failure", "progress", "on_goal", *(f"fail_{c}" for c in FAILURE_CAUSES),
            *(f"reward_{t}" for t in REWARD_TERMS))
@@ -170,6 +172,12 @@ class EnvConfig:
         costs ``w_rim``; 0: verification's rule (every contact on a top face), which the
         evaluation always uses.
       w_rim: penalty per foot on a rim (``off_top_margin``) per action.
+      w_action_bound: penalty per unit of the summed squared excess of the policy's action
+        beyond the [-1, 1] box the step clips it to. The clip hides where in the excess an
+        action lies, so a Gaussian policy's mean gets no gradient back into the box; in both
+        GPU runs of the Gaussian policy (``experiments/results/ppo_normal``, ``ppo_fixed``)
+        it ended outside (mean |action| 1.84 and 1.26, 48 % of the joints past the clip)
+        with every episode failing. 0: no penalty (as those runs trained).
     """
 
     ratio: float = 0.9
@@ -190,6 +198,7 @@ class EnvConfig:
     w_action_rate: float = 0.002
     off_top_margin: float = 0.0
     w_rim: float = 0.2
+    w_action_bound: float = 0.0
 
     def __post_init__(self):
         check(self)
@@ -330,7 +339,8 @@ class SteppingStones(brax_base.Env):
         cfg, robot, info = self.config, self.robot, state.info
         terrain, plant = info["terrain"], info["plant"]
         model = self.scene(terrain, plant)
-        action = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
+        raw = jnp.nan_to_num(action)
+        action = jnp.clip(raw, -1.0, 1.0)
         q_ref = info["q_stand"] + cfg.action_scale * action.reshape(4, 3)
 
         def physics(carry, _):
@@ -385,6 +395,8 @@ class SteppingStones(brax_base.Env):
             "reward_action_rate": -cfg.w_action_rate * jnp.sum((action - info["last_action"])
                                                                ** 2),
             "reward_rim": -cfg.w_rim * jnp.sum(f(on_rim)),
+            "reward_action_bound": -cfg.w_action_bound * jnp.sum(
+                jnp.maximum(jnp.abs(raw) - 1.0, 0.0) ** 2),
         }
         terms = {k: rollout_lib.sanitize(v) for k, v in terms.items()}
         reward = sum(terms.values())
