@@ -164,8 +164,7 @@ def test_a_foot_on_a_rim_fails_unless_within_the_margin(env, fns, lenient):
     np.testing.assert_allclose(np.asarray(b.metrics["reward_rim"]), -lenient_env.config.w_rim)
 
 
-def test_actions_beyond_the_box_are_clipped_and_cost_the_action_bound_penalty(env, fns,
-                                                                                lenient):
+def test_actions_beyond_the_box_are_clipped_and_cost_the_action_bound_penalty(fns, lenient):
     """An action of 1.5 on every joint moves the robot as 1.0 does (the step clips it) and
     costs ``w_action_bound`` * 12 * 0.5^2; an action inside the box costs nothing, and so does
     any action at the default weight 0."""
