@@ -37,7 +37,8 @@
 #   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
 #           copy), so that robust_search after it in the same call searches with them
 #   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT, RL_ARGS),
-#           resumed from RL_FROM (default experiments/results/ppo; none: fresh) (results.tar.gz: ppo/)
+#           resumed from RL_FROM (default experiments/results/ppo; none: fresh) (results.tar.gz:
+#           ppo$RL_TAG/)
 #   throughput_plants  issue 19's throughput row alone (jump, batch 8192, randomized and ideal)
 #   plants  the plant issue's figures: controller accuracy on 256 random plans per gait on the
 #           ideal, nominal and randomized plants; throughput, jump, batch 8192, randomized and
@@ -55,10 +56,16 @@ R=/tmp/res; mkdir -p $R/exp
 if [ "${EXP_SETTING:-ideal}" = realistic ]; then EXP_DIR=experiments/results/realistic
 else EXP_DIR=experiments/results/gpu; fi
 EXP_ARGS="--setting ${EXP_SETTING:-ideal} $EXP_ARGS"
-# a warm machine keeps /tmp/res between calls: the experiment CSVs a call starts from are the
-# setting's committed ones, never an earlier call's of another setting (each call returned its
-# own in its archive)
-rm -f $R/exp/*.csv; cp $EXP_DIR/*.csv $R/exp/ 2>/dev/null
+# a warm machine keeps /tmp/res between calls: the experiment CSVs an earlier call of the same
+# setting left there are kept, with the committed rows they lack added (line by line); those of
+# another setting go (each call returned its own in its archive)
+[ "$(cat $R/exp/.setting 2>/dev/null)" != "${EXP_SETTING:-ideal}" ] && rm -f $R/exp/*.csv
+echo "${EXP_SETTING:-ideal}" > $R/exp/.setting
+for f in $EXP_DIR/*.csv; do
+  [ -f "$f" ] || continue
+  g=$R/exp/${f##*/}
+  if [ -f $g ]; then awk '!seen[$0]++' $g $f > $g.$$ && mv $g.$$ $g; else cp $f $g; fi
+done
 # written aside (one name per process: phases pack from parallel chains) and moved, so a
 # call stopped mid-pack still returns the last whole archive
 pack() { tar czf $OUT/.results.$BASHPID -C $R . && mv $OUT/.results.$BASHPID $OUT/results.tar.gz; }
@@ -229,10 +236,12 @@ rl)
   # RL_ARGS: more mjxplan.rl.train options (e.g. "--off-top-margin 0.01"; the next fresh run:
   # "--policy-distribution normal --init-noise-std 0.1 --entropy-cost 0.001 --off-top-margin
   # 0.01 --w-rim 0.2 --w-torque 2e-6 --w-action-bound 0.1", see the README's RL section)
-  mkdir -p $R/ppo
-  [ "${RL_FROM:-experiments/results/ppo}" != none ] && cp -r ${RL_FROM:-experiments/results/ppo}/. $R/ppo/ 2>/dev/null
-  timeout $(left) python3 -m mjxplan.rl.train --out $R/ppo --steps ${RL_STEPS:-50000000} \
-    --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} $RL_ARGS > $R/rl_train.txt 2>&1
+  # RL_TAG: a suffix of the run directory and log (ppo$RL_TAG/), for runs side by side; a warm
+  # machine's earlier run of the same tag is resumed, not overwritten by RL_FROM
+  P=$R/ppo$RL_TAG; mkdir -p $P
+  [ "${RL_FROM:-experiments/results/ppo}" != none ] && [ ! -f $P/metrics.json ] && cp -r ${RL_FROM:-experiments/results/ppo}/. $P/ 2>/dev/null
+  timeout $(left) python3 -m mjxplan.rl.train --out $P --steps ${RL_STEPS:-50000000} \
+    --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} $RL_ARGS > $R/rl_train$RL_TAG.txt 2>&1
   pack ;;
 robustness)
   for f in stone_size_sweep heuristics; do
