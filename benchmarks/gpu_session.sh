@@ -16,7 +16,13 @@
 #           gait and adjustment, the grid per gait and alpha), appending to the same CSVs in
 #           exp/; groups already complete in the committed CSVs end at once. EXP_SETTING
 #           (default ideal: experiments/results/gpu) or realistic (issue 21: nominal plant,
-#           K = 16, paper envelope; experiments/results/realistic, results.tar.gz: exp/ too)
+#           K = 16, paper envelope; experiments/results/realistic, results.tar.gz: exp/ too).
+#           EXP_BATCH: searches in lock step per process (--batch-envs; default: up to 1024).
+#           Measured 2026-12-23 (H200, realistic, K = 1, no rollout cap, two calls): the
+#           default's 600-700 searches per process finished 90 searches in all, because a
+#           lock-step search verifies one candidate per round and a round is one call for
+#           every search; realistic kin searches take up to 1 020 rollouts (rounds). Untested
+#           remedy: a small EXP_BATCH (say 32), or a cap (EXP_ARGS="--max-rollouts N")
 #   robustness  issue 21's plan robustness: the found plans of EXP_SETTING's CSVs (say
 #           EXP_SETTING=realistic) re-verified on 64 fresh randomized plants
 #           (experiments.robustness) until the deadline; ROB_ARGS: more options (say
@@ -55,7 +61,7 @@ export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
 if [ "${EXP_SETTING:-ideal}" = realistic ]; then EXP_DIR=experiments/results/realistic
 else EXP_DIR=experiments/results/gpu; fi
-EXP_ARGS="--setting ${EXP_SETTING:-ideal} $EXP_ARGS"
+EXP_ARGS="--setting ${EXP_SETTING:-ideal} ${EXP_BATCH:+--batch-envs $EXP_BATCH} $EXP_ARGS"
 # a warm machine keeps /tmp/res between calls: the experiment CSVs an earlier call of the same
 # setting left there are kept, with the committed rows they lack added (line by line); those of
 # another setting go (each call returned its own in its archive)

@@ -136,10 +136,10 @@ def test_goal_held_for_three_checks_is_success(env, fns):
 
 @pytest.fixture(scope="module")
 def lenient(env):
-    """The environment with a 1 cm rim margin and an action-bound penalty of 0.5: one more
-    compiled step, shared by the tests of both settings."""
+    """The environment with a 1 cm rim margin, an action-bound penalty of 0.5 and an air-time
+    weight of 1: one more compiled step, shared by the tests of both settings."""
     e = env_lib.SteppingStones(dataclasses.replace(env.config, off_top_margin=0.01,
-                                                   w_action_bound=0.5))
+                                                   w_action_bound=0.5, w_air_time=1.0))
     return e, e.batched_step()
 
 
@@ -180,6 +180,27 @@ def test_actions_beyond_the_box_are_clipped_and_cost_the_action_bound_penalty(fn
                                -lenient_env.config.w_action_bound * env_lib.ACTION_SIZE * 0.25,
                                rtol=1e-6)
     assert np.all(np.asarray(strict(s, beyond).metrics["reward_action_bound"]) == 0)
+
+
+def test_a_foot_touching_down_earns_its_air_time_beyond_the_target(fns, lenient):
+    """Standing feet earn no air time; the FL foot marked as 0.5 s in the air, touching its
+    stone after the step, earns ``w_air_time`` * (0.5 + control_dt - air_time_target) once,
+    and its air time restarts at 0; at the default weight 0 nothing."""
+    reset, strict = fns
+    lenient_env, step = lenient
+    cfg = lenient_env.config
+    zero = jnp.zeros((B, env_lib.ACTION_SIZE))
+    s = step(reset(jax.random.split(jax.random.PRNGKey(7), B)), zero)
+    assert np.all(np.asarray(s.metrics["reward_air_time"]) == 0)
+    lifted = s.replace(info={**s.info, "air_time": s.info["air_time"].at[:, 0].set(0.5)})
+    a = step(lifted, zero)
+    assert not np.any(np.asarray(a.done))
+    np.testing.assert_allclose(np.asarray(a.metrics["reward_air_time"]),
+                               cfg.w_air_time * (0.5 + cfg.control_dt - cfg.air_time_target),
+                               rtol=1e-5)
+    assert np.all(np.asarray(a.info["air_time"]) == 0)
+    assert np.all(np.asarray(step(a, zero).metrics["reward_air_time"]) == 0)
+    assert np.all(np.asarray(strict(lifted, zero).metrics["reward_air_time"]) == 0)
 
 
 class _Draws(env_lib.brax_base.Env):
@@ -403,6 +424,8 @@ def test_env_config_errors(env):
         env_lib.EnvConfig(control_dt=0.003)
     with pytest.raises(env_lib.EnvError, match="off_top_margin"):
         env_lib.EnvConfig(off_top_margin=-0.01)
+    with pytest.raises(env_lib.EnvError, match="air_time_target"):
+        env_lib.EnvConfig(air_time_target=-0.1)
     with pytest.raises(env_lib.EnvError, match="randomization_fn"):
         env_lib.wrap_for_training(env, randomization_fn=lambda s, r: s)
 

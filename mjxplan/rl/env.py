@@ -50,6 +50,8 @@ on stones, no body contact, smooth actions; weights in ``EnvConfig``):
     - w_action_rate * sum((action - previous action)^2)
     - w_rim * (feet on a stone's rim: ``off_top_margin``, 0 by default)
     - w_action_bound * sum(max(|raw action| - 1, 0)^2)   (0 by default)
+    + w_air_time * sum over the feet touching down of (air time - air_time_target)
+                                               (0 by default; not once every foot is on the goal)
 
 where the goal base position is the goal stones' centroid less the nominal stance's (as
 ``terrain.start_qpos`` places the base on the start stones). The cap and the termination
@@ -89,7 +91,7 @@ step: ``success``, ``failure`` (0 / 1), ``progress`` (m), ``on_goal``; the failu
 may have several, and ``failure`` is 1 exactly when one is); and the reward's terms,
 weighted and signed as they enter it (``reward_progress``, ``reward_goal``,
 ``reward_success``, ``reward_termination``, ``reward_torque``, ``reward_action_rate``,
-``reward_rim``, ``reward_action_bound``: their sum is the reward, each made finite apart, so a non-finite torque does
+``reward_rim``, ``reward_action_bound``, ``reward_air_time``: their sum is the reward, each made finite apart, so a non-finite torque does
 not wipe the termination penalty).
 
 Episodes are reset with a **fresh** terrain and plant (``ResampleAutoReset``), not to the
@@ -136,7 +138,7 @@ ACTION_SIZE = 12
 FAILURE_CAUSES = ("collision", "fallen", "off_top", "nonfinite")
 #: The reward terms, each a ``metrics`` entry ``reward_TERM`` (module docstring).
 REWARD_TERMS = ("progress", "goal", "success", "termination", "torque", "action_rate", "rim",
-                "action_bound")
+                "action_bound", "air_time")
 #: The keys of ``State.metrics``, in order.
 METRICS = ("success", "failure", "progress", "on_goal", *(f"fail_{c}" for c in FAILURE_CAUSES),
            *(f"reward_{t}" for t in REWARD_TERMS))
@@ -178,6 +180,15 @@ class EnvConfig:
         GPU runs of the Gaussian policy (``experiments/results/ppo_normal``, ``ppo_fixed``)
         it ended outside (mean |action| 1.84 and 1.26, 48 % of the joints past the clip)
         with every episode failing. 0: no penalty (as those runs trained).
+      w_air_time: weight of the feet's air time at touch-down (legged_gym's
+        ``feet_air_time``): a foot that touches down after t seconds off the ground earns
+        ``w_air_time * (t - air_time_target)``, so steps longer than the target pay and
+        shuffling costs, while standing earns nothing; none once all four feet are on their
+        goal stones. Every Gaussian-policy run so far (``experiments/results/ppo_fixed``,
+        ``ppo_ab``) learned to stand and creep (0.07-0.13 m of the ~0.72 m to the goal in a
+        500-action episode); the progress term alone did not make it step. 0: off (as those
+        runs trained).
+      air_time_target: the air time (s) at which a step earns nothing.
     """
 
     ratio: float = 0.9
@@ -199,6 +210,8 @@ class EnvConfig:
     off_top_margin: float = 0.0
     w_rim: float = 0.2
     w_action_bound: float = 0.0
+    w_air_time: float = 0.0
+    air_time_target: float = 0.2
 
     def __post_init__(self):
         check(self)
@@ -222,6 +235,8 @@ def check(config: EnvConfig) -> EnvConfig:
                        f"{config.control_dt}")
     if not config.progress_speed_cap > 0:
         raise EnvError(f"progress_speed_cap must be positive, got {config.progress_speed_cap}")
+    if config.air_time_target < 0:
+        raise EnvError(f"air_time_target must be >= 0, got {config.air_time_target}")
     if config.off_top_margin < 0:
         raise EnvError(f"off_top_margin must be >= 0, got {config.off_top_margin}")
     if config.check_period < config.control_dt:
@@ -249,7 +264,7 @@ class SteppingStones(brax_base.Env):
 
     ``state.pipeline_state`` is the plant's ``mjx.Data``; ``state.info`` holds the episode's
     ``terrain`` (``terrain.Terrain``), ``plant`` (``plant.Plant``) and the carried
-    quantities (torque buffer, previous action, goal checks, noise key).
+    quantities (torque buffer, previous action, the feet's air time, goal checks, noise key).
     """
 
     def __init__(self, config: EnvConfig = EnvConfig(), robot: Robot | None = None):
@@ -321,6 +336,7 @@ class SteppingStones(brax_base.Env):
             "terrain": terrain, "plant": plant, "key": key, "q_stand": q_stand,
             "torques": jnp.zeros((plant_lib.MAX_DELAY_STEPS + 1, 4, 3), jnp.float32),
             "last_action": jnp.zeros(ACTION_SIZE, jnp.float32),
+            "air_time": jnp.zeros(4, jnp.float32),           # [4] s since each foot touched
             "t": jnp.zeros((), jnp.int32),
             "distance": jnp.linalg.norm(d.qpos[:2] - goal_xy),
             "check_feet": jnp.broadcast_to(feet, (self.verify_config.goal_checks, 4, 3)),
@@ -385,6 +401,9 @@ class SteppingStones(brax_base.Env):
         progress = info["distance"] - distance
         on_goal = terrain_lib.on_stones(terrain, terrain.goal, feet, tol) & touching
         f = lambda b: b.astype(jnp.float32)                                         # noqa: E731
+        # Air time (legged_gym's rule): a foot touching now after time off the ground.
+        touch_down = touching & (info["air_time"] > 0)
+        air_time = info["air_time"] + cfg.control_dt
         terms = {
             "reward_progress": cfg.w_progress * jnp.minimum(progress / cfg.control_dt,
                                                             cfg.progress_speed_cap),
@@ -397,11 +416,14 @@ class SteppingStones(brax_base.Env):
             "reward_rim": -cfg.w_rim * jnp.sum(f(on_rim)),
             "reward_action_bound": -cfg.w_action_bound * jnp.sum(
                 jnp.maximum(jnp.abs(raw) - 1.0, 0.0) ** 2),
+            "reward_air_time": cfg.w_air_time * jnp.sum(f(touch_down) * (
+                air_time - cfg.air_time_target)) * f(~jnp.all(on_goal)),
         }
         terms = {k: rollout_lib.sanitize(v) for k, v in terms.items()}
         reward = sum(terms.values())
         key, k_obs = jax.random.split(info["key"])
         info = {**info, "key": key, "torques": buffer, "last_action": action, "t": t,
+                "air_time": jnp.where(touching, 0.0, air_time),
                 "distance": distance, "check_feet": ring_feet, "check_ok": ring_ok,
                 "success": f(success)}
         obs = self.observe(d, info, k_obs)
