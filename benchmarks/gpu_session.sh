@@ -244,8 +244,8 @@ rl)
   # 0.01 --w-rim 0.2 --w-torque 2e-6 --w-action-bound 0.1", see the README's RL section)
   # RL_TAG: a suffix of the run directory and log (ppo$RL_TAG/), for runs side by side; a warm
   # machine's earlier run of the same tag is resumed, not overwritten by RL_FROM
-  P=$R/ppo$RL_TAG; mkdir -p $P
-  [ "${RL_FROM:-experiments/results/ppo}" != none ] && [ ! -f $P/metrics.json ] && cp -r ${RL_FROM:-experiments/results/ppo}/. $P/ 2>/dev/null
+  P=$R/ppo$RL_TAG; F=${RL_FROM:-experiments/results/ppo}; mkdir -p $P
+  [ "$F" != none ] && [ ! -f $P/metrics.json ] && cp -r $F/. $P/ 2>/dev/null
   timeout $(left) python3 -m mjxplan.rl.train --out $P --steps ${RL_STEPS:-50000000} \
     --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} $RL_ARGS > $R/rl_train$RL_TAG.txt 2>&1
   pack ;;
