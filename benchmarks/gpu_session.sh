@@ -17,6 +17,7 @@
 #           exp/; groups already complete in the committed CSVs end at once. EXP_SETTING
 #           (default ideal: experiments/results/gpu) or realistic (issue 21: nominal plant,
 #           K = 16, paper envelope; experiments/results/realistic, results.tar.gz: exp/ too).
+#           EXP_SWEEP / EXP_GRID: which processes (below; default all ten).
 #           EXP_BATCH: searches in lock step per process (--batch-envs; default: up to 1024).
 #           Measured 2026-12-23 (H200, realistic, K = 1, no rollout cap, two calls): the
 #           default's 600-700 searches per process finished 90 searches in all, because a
@@ -128,19 +129,25 @@ experiments)
   # no preallocation: the processes share the card's memory
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   T=$(left)
-  for g in jump trot; do
-    for m in kin,dyn kin+adjust,dyn+adjust; do
-      timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m --out $R/exp $EXP_ARGS \
-        > $R/sweep_${g}_${m}.txt 2>&1 &
-    done
-    # the grid one process per alpha: a lock-step batch advances its searches one after
-    # another on the host, and alpha 0.4 searches take about 90 iterations to a candidate
-    for a in 0 0.2 0.4; do
-      timeout $T python3 -m experiments.heuristics --gaits $g --alphas $a --out $R/exp $EXP_ARGS \
-        > $R/heuristics_${g}_$a.txt 2>&1 &
-    done
+  # EXP_SWEEP: the sweep's processes, GAIT:METHODS[:SEEDS] each (SEEDS: say 50-99, so that a
+  # CPU can take the others); EXP_GRID: the grid's, GAIT:ALPHA each (one process per alpha: a
+  # lock-step batch advances its searches one after another on the host, and alpha 0.4
+  # searches take about 90 iterations to a candidate); "none": no process of that script
+  for s in ${EXP_SWEEP:-jump:kin,dyn jump:kin+adjust,dyn+adjust trot:kin,dyn trot:kin+adjust,dyn+adjust}; do
+    [ "$s" = none ] && continue
+    IFS=: read g m seeds <<< "$s"
+    timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m ${seeds:+--seeds $seeds} \
+      --out $R/exp $EXP_ARGS > $R/sweep_${g}_${m}${seeds:+_$seeds}.txt 2>&1 &
   done
-  while [ -n "$(jobs -r)" ]; do sleep 20; pack; done
+  for s in ${EXP_GRID:-jump:0 jump:0.2 jump:0.4 trot:0 trot:0.2 trot:0.4}; do
+    [ "$s" = none ] && continue
+    IFS=: read g a <<< "$s"
+    timeout $T python3 -m experiments.heuristics --gaits $g --alphas $a --out $R/exp $EXP_ARGS \
+      > $R/heuristics_${g}_$a.txt 2>&1 &
+  done
+  while [ -n "$(jobs -r)" ]; do
+    sleep 20; echo "$SECONDS s: $(cat $R/exp/*.csv | wc -l) rows" >> $R/progress.txt; pack
+  done
   wait; pack ;;
 search)
   B="python3 -m benchmarks.search --out /tmp/sb"
