@@ -22,8 +22,15 @@
 #           Measured 2026-12-23 (H200, realistic, K = 1, no rollout cap, two calls): the
 #           default's 600-700 searches per process finished 90 searches in all, because a
 #           lock-step search verifies one candidate per round and a round is one call for
-#           every search; realistic kin searches take up to 1 020 rollouts (rounds). Untested
-#           remedy: a small EXP_BATCH (say 32), or a cap (EXP_ARGS="--max-rollouts N")
+#           every search; realistic kin searches take up to 1 020 rollouts (rounds).
+#           Measured again 2026-12-23 (H200, EXP_BATCH=32, nine processes, three calls of
+#           530-560 s): 630 searches, but biased: a lock-step search advances one chunk per
+#           round among its batch's, so it takes about EXP_BATCH times its own host time,
+#           and one that needs more than a call is stopped and starts again in the next.
+#           The GPU's rows took at most 396 s each (median 72 s, against 3.8 s on the CPU)
+#           and only 15 of 630 were 10 000-iteration failures (14 % of the CPU's rows).
+#           So for the long searches left: EXP_BATCH=4 and more processes, one per seed
+#           range (EXP_SWEEP / EXP_GRID entries with :SEEDS)
 #   robustness  issue 21's plan robustness: the found plans of EXP_SETTING's CSVs (say
 #           EXP_SETTING=realistic) re-verified on 64 fresh randomized plants
 #           (experiments.robustness) until the deadline; ROB_ARGS: more options (say
@@ -130,7 +137,7 @@ experiments)
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   T=$(left)
   # EXP_SWEEP: the sweep's processes, GAIT:METHODS[:SEEDS] each (SEEDS: say 50-99, so that a
-  # CPU can take the others); EXP_GRID: the grid's, GAIT:ALPHA each (one process per alpha: a
+  # CPU can take the others); EXP_GRID: the grid's, GAIT:ALPHA[:SEEDS] each (one process per alpha: a
   # lock-step batch advances its searches one after another on the host, and alpha 0.4
   # searches take about 90 iterations to a candidate); "none": no process of that script
   for s in ${EXP_SWEEP:-jump:kin,dyn jump:kin+adjust,dyn+adjust trot:kin,dyn trot:kin+adjust,dyn+adjust}; do
@@ -141,9 +148,9 @@ experiments)
   done
   for s in ${EXP_GRID:-jump:0 jump:0.2 jump:0.4 trot:0 trot:0.2 trot:0.4}; do
     [ "$s" = none ] && continue
-    IFS=: read g a <<< "$s"
-    timeout $T python3 -m experiments.heuristics --gaits $g --alphas $a --out $R/exp $EXP_ARGS \
-      > $R/heuristics_${g}_$a.txt 2>&1 &
+    IFS=: read g a seeds <<< "$s"
+    timeout $T python3 -m experiments.heuristics --gaits $g --alphas $a ${seeds:+--seeds $seeds} \
+      --out $R/exp $EXP_ARGS > $R/heuristics_${g}_$a${seeds:+_$seeds}.txt 2>&1 &
   done
   while [ -n "$(jobs -r)" ]; do
     sleep 20; echo "$SECONDS s: $(cat $R/exp/*.csv | wc -l) rows" >> $R/progress.txt; pack
