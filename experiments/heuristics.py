@@ -35,7 +35,9 @@ def parser() -> cli.Parser:
 
 
 def _row(name: str, s) -> str:
-    return (f"| {name} | {s[0]:.0f}% | {s[1]:.2f} | {s[2]:.2f} | {s[3]:.1f} | {s[4]:.2f} |")
+    n = sweep.number
+    return (f"| {name} | {s[0]:.0f}% | {n(s[1], '.2f')} | {n(s[2], '.2f')} | {n(s[3], '.1f')} | "
+            f"{n(s[4], '.2f')} |")
 
 
 def table(csv_path: Path, seeds: set[int], ratio: float, method: str,

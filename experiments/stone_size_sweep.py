@@ -96,9 +96,10 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
         searched = m != POLICY_METHOD                  # a policy: success and episodes only
         rob = 100 * robustness.mean_robustness(by_cell.get(key, []), measured)
         lines.append(f"| {g} | {m} | {side[ratio]:.1f} | {s.searches} | {s.success_pct:.0f} | "
-                     + (f"{s.rollouts:.2f} | {s.seconds:.2f} | {s.iterations:.0f} | "
-                        f"{s.contact_error_cm:.2f} | "
-                        + (f"{rob:.0f} |" if rob == rob else "- |") if searched
+                     + (f"{sweep.number(s.rollouts, '.2f')} | {sweep.number(s.seconds, '.2f')} | "
+                        f"{sweep.number(s.iterations, '.0f')} | "
+                        f"{sweep.number(s.contact_error_cm, '.2f')} | {sweep.number(rob, '.0f')} |"
+                        if searched
                         else "- | - | - | - | - |"))
         c = curves.setdefault((g, m), {"side_cm": [], **{k: [] for k in METRICS}})
         c["side_cm"].append(side[ratio])

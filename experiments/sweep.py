@@ -359,6 +359,12 @@ def sweep_seconds(csv_path: Path) -> tuple[float, list[str]]:
     return total, machines
 
 
+def number(x: float, spec: str) -> str:
+    """``x`` formatted by ``spec`` for a table; "-" where it is NaN (a mean over no successful
+    search)."""
+    return "-" if x != x else format(x, spec)
+
+
 def largest_batch(csv_path: Path) -> int:
     """The most searches run in lock step by the runs that filled ``csv_path`` (1: none)."""
     return max([int(r.get("batch_envs") or 1) for r in read_rows(runs_path(csv_path))] or [1])

@@ -54,6 +54,15 @@ def test_tables_from_the_csv(tmp_path):
     table = heuristics.table(tmp_path / "heuristics.csv", {0}, 0.5, "dyn+adjust")
     assert "| α=0.4, β=0.2 (ours, 1) | 100% | 2.00 | 1.50 | 3.0 | 0.30 |" in table
     assert "| α=0.4, β=0.2 (paper) | 52% | 3.11 | 13.90 | 513.4 | 1.16 |" in table
+    # a cell with no successful search has no means: "-", not "nan"
+    _rows(tmp_path / "stone_size_sweep.csv", sweep.Cell("jump", 0.4, "kin"),
+          [(0, False, 9, 9.0, "")])
+    text = stone_size_sweep.report(tmp_path / "stone_size_sweep.csv", {0}, tmp_path)
+    assert "| jump | kin | 5.6 | 1 | 0 | - | - | - | - | - |" in text and "nan" not in text
+    _rows(tmp_path / "heuristics.csv", sweep.Cell("trot", 0.5, "dyn+adjust", 0.2, 0.2),
+          [(0, False, 9, 9.0, "")])
+    table = heuristics.table(tmp_path / "heuristics.csv", {0}, 0.5, "dyn+adjust")
+    assert "| α=0.2, β=0.2 (ours, 1) | 0% | - | - | - | - |" in table
 
 
 def test_rows_of_other_networks_stay_out_and_are_searched_again(tmp_path, capsys):
