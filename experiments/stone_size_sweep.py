@@ -15,7 +15,8 @@ success panel as one more line per gait panel, over the same seeds.
 Writes ``OUT/stone_size_sweep.csv`` (one row per search; a rerun skips the rows present),
 ``OUT/stone_size_sweep_runs.csv`` (process time per run of a gait and adjustment),
 ``OUT/stone_size_sweep.png`` (success rate, verification rollouts, search time and contact
-error against stone side, both gaits) and ``OUT/stone_size_sweep.md`` (the table). Rollouts,
+error against stone side, both gaits; cells with under half of the seeds searched are left
+out and counted in the title) and ``OUT/stone_size_sweep.md`` (the table). Rollouts,
 time and contact error are means over the successful searches (``experiments.sweep``).
 """
 
@@ -56,6 +57,10 @@ def cells(gaits, ratios, methods, experiment: sweep.ExperimentSetting = sweep.SE
             for r in sorted(ratios) for g in gaits for m in methods]
 
 
+#: The figure leaves out a cell with fewer searches than this share of the seeds (the table
+#: lists every cell), so that the first few searches of a cell draw no point.
+FIGURE_MIN_SHARE = 0.5
+
 #: The records' method of a policy's rows (``mjxplan.rl.evaluate.METHOD``; not imported: the
 #: RL extra is optional).
 POLICY_METHOD = "ppo"
@@ -90,6 +95,7 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
              "| search s | iterations | contact error cm | plan robustness % |",
              "|" + "---|" * 10]
     curves: dict[tuple[str, str], dict[str, list]] = {}
+    undrawn = 0                                         # cells short of FIGURE_MIN_SHARE
     for key, s in sorted(stats.items(), key=lambda kv: (
             kv[0][0], _order(kv[0][2]), -float(kv[0][1]))):
         g, ratio, m = key[:3]
@@ -101,6 +107,9 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
                         f"{sweep.number(s.contact_error_cm, '.2f')} | {sweep.number(rob, '.0f')} |"
                         if searched
                         else "- | - | - | - | - |"))
+        if s.searches < FIGURE_MIN_SHARE * len(seeds):
+            undrawn += 1
+            continue
         c = curves.setdefault((g, m), {"side_cm": [], **{k: [] for k in METRICS}})
         c["side_cm"].append(side[ratio])
         values = {**dataclasses.asdict(s), "robustness_pct": rob}
@@ -133,7 +142,9 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
             labels["seconds"] = "time to a plan, lock step (s)"
         viz.sweep_png(out / "stone_size_sweep.png", curves, labels, paper,
                       title=f"search against stone size (alpha = beta = 0), {experiment.name} "
-                            "setting; solid jump, dashed trot")
+                            "setting; solid jump, dashed trot"
+                            + (f"; {undrawn} cell{'s' * (undrawn > 1)} with under {FIGURE_MIN_SHARE:.0%} of the "
+                               "seeds not drawn" if undrawn else ""))
     except ImportError as e:
         print(f"no figure: {e}", file=sys.stderr)
     return text

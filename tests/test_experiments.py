@@ -65,6 +65,21 @@ def test_tables_from_the_csv(tmp_path):
     assert "| α=0.2, β=0.2 (ours, 1) | 0% | - | - | - | - |" in table
 
 
+def test_figure_leaves_out_cells_short_of_half_the_seeds(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    from mjxplan import viz
+    drawn = {}
+    monkeypatch.setattr(viz, "sweep_png", lambda path, curves, labels, paper, title: drawn.update(
+        curves=curves, title=title))
+    path = tmp_path / "stone_size_sweep.csv"
+    _rows(path, sweep.Cell("jump", 0.5, "kin"), [(s, True, 2, 1.5, "0.3") for s in range(2)])
+    _rows(path, sweep.Cell("jump", 0.4, "kin"), [(0, False, 9, 9.0, "")])     # 1 of 4 seeds
+    text = stone_size_sweep.report(path, {0, 1, 2, 3}, tmp_path)
+    assert "| jump | kin | 5.6 | 1 | 0 |" in text                # in the table
+    assert drawn["curves"][("jump", "kin")]["side_cm"] == [7.0]  # not in the figure
+    assert "1 cell with under 50% of the seeds not drawn" in drawn["title"]
+
+
 def test_rows_of_other_networks_stay_out_and_are_searched_again(tmp_path, capsys):
     """A row whose networks_hash is not the shipped checkpoints' (a network set retrained
     since) is left out of the table, said so, and its key is not the cell's: a rerun
