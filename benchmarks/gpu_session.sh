@@ -17,7 +17,8 @@
 #           exp/; groups already complete in the committed CSVs end at once. EXP_SETTING
 #           (default ideal: experiments/results/gpu) or realistic (issue 21: nominal plant,
 #           K = 16, paper envelope; experiments/results/realistic, results.tar.gz: exp/ too).
-#           EXP_SWEEP / EXP_GRID: which processes (below; default all ten).
+#           EXP_SWEEP / EXP_GRID: which processes (below; default all ten); EXP_SPLIT=N:
+#           each entry without a seed range as N processes, one per range of the seeds.
 #           EXP_BATCH: searches in lock step per process (--batch-envs; default: up to 1024).
 #           Measured 2026-12-23 (H200, realistic, K = 1, no rollout cap, two calls): the
 #           default's 600-700 searches per process finished 90 searches in all, because a
@@ -140,13 +141,22 @@ experiments)
   # CPU can take the others); EXP_GRID: the grid's, GAIT:ALPHA[:SEEDS] each (one process per alpha: a
   # lock-step batch advances its searches one after another on the host, and alpha 0.4
   # searches take about 90 iterations to a candidate); "none": no process of that script
-  for s in ${EXP_SWEEP:-jump:kin,dyn jump:kin+adjust,dyn+adjust trot:kin,dyn trot:kin+adjust,dyn+adjust}; do
+  # EXP_SPLIT=N: an entry without :SEEDS runs as N processes, one per range of seeds 0-99
+  split() {
+    local s n=${EXP_SPLIT:-1} i
+    for s in "$@"; do
+      if [ "$s" = none ] || [ "$n" -le 1 ] || [ "$(tr -cd : <<< "$s")" != : ]; then echo "$s"
+      else for ((i = 0; i < n; i++)); do echo "$s:$((100 * i / n))-$((100 * (i + 1) / n - 1))"; done
+      fi
+    done
+  }
+  for s in $(split ${EXP_SWEEP:-jump:kin,dyn jump:kin+adjust,dyn+adjust trot:kin,dyn trot:kin+adjust,dyn+adjust}); do
     [ "$s" = none ] && continue
     IFS=: read g m seeds <<< "$s"
     timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m ${seeds:+--seeds $seeds} \
       --out $R/exp $EXP_ARGS > $R/sweep_${g}_${m}${seeds:+_$seeds}.txt 2>&1 &
   done
-  for s in ${EXP_GRID:-jump:0 jump:0.2 jump:0.4 trot:0 trot:0.2 trot:0.4}; do
+  for s in $(split ${EXP_GRID:-jump:0 jump:0.2 jump:0.4 trot:0 trot:0.2 trot:0.4}); do
     [ "$s" = none ] && continue
     IFS=: read g a seeds <<< "$s"
     timeout $T python3 -m experiments.heuristics --gaits $g --alphas $a ${seeds:+--seeds $seeds} \
