@@ -143,8 +143,9 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
         viz.sweep_png(out / "stone_size_sweep.png", curves, labels, paper,
                       title=f"search against stone size (alpha = beta = 0), {experiment.name} "
                             "setting; solid jump, dashed trot"
-                            + (f"; {undrawn} cell{'s' * (undrawn > 1)} with under {FIGURE_MIN_SHARE:.0%} of the "
-                               "seeds not drawn" if undrawn else ""))
+                            + (f"; {undrawn} cell{'s' * (undrawn > 1)} with under "
+                               f"{FIGURE_MIN_SHARE:.0%} of the seeds not drawn" if undrawn
+                               else ""))
     except ImportError as e:
         print(f"no figure: {e}", file=sys.stderr)
     return text
