@@ -382,9 +382,17 @@ def footer(csv_path: Path, name: str) -> str:
     batch = largest_batch(csv_path)
     if batch > 1:
         searches = sum(c.searches for c in summarize(records.read(csv_path)).values())
-        text += (f" Searches ran in lock step, up to {batch} at once: a search's time counts "
-                 "the whole of every verification call it shared (the time to its answer, "
-                 f"not its cost); {searches} searches in that wall time, "
+        per_machine: dict[str, int] = {}
+        for r in read_rows(runs_path(csv_path)):
+            per_machine[r["machine"]] = max(per_machine.get(r["machine"], 1),
+                                            int(r.get("batch_envs") or 1))
+        alone = sorted(m for m, b in per_machine.items() if b == 1)
+        text += (f" Searches ran in lock step, up to {batch} at once, on "
+                 f"{', '.join(sorted(m for m, b in per_machine.items() if b > 1))}"
+                 + (f" (one at a time on {', '.join(alone)})" if alone else "")
+                 + ": a search's time there counts the whole of every verification call it "
+                 "shared (the time to its answer, not its cost); "
+                 f"{searches} searches in that wall time, "
                  f"{seconds / max(searches, 1):.2f} s each on average.")
     return text
 

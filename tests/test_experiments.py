@@ -206,8 +206,11 @@ def test_sweep_time_counts_concurrent_runs_once(tmp_path):
     for seed in (0, 1, 1):                              # seed 1 twice: counted once
         records.append(path, records.SearchRecord(seed, "jump", 0.5, "dyn", False, 0, 0, True,
                                                   1, 1, 1, 1.0, 0.1, device="gpu"))
-    assert ("up to 8 at once" in sweep.footer(path, "Sweep")
+    assert ("up to 8 at once, on gpu:" in sweep.footer(path, "Sweep")
             and "2 searches in that wall time, 82.50 s each" in sweep.footer(path, "Sweep"))
+    records.append_row(runs, sweep.RUN_FIELDS, ["2026-12-13 13:00:00", "cpu", "abc", "jump",
+                                           "True", "0.5", "dyn", "0/0", 1, 1, 1, 20, 0, ""])
+    assert "up to 8 at once, on gpu (one at a time on cpu):" in sweep.footer(path, "Sweep")
 
 
 def test_sigterm_records_the_running_group_and_exits():
