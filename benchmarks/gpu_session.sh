@@ -31,7 +31,7 @@
 #           The GPU's rows took at most 396 s each (median 72 s, against 3.8 s on the CPU)
 #           and only 15 of 630 were 10 000-iteration failures (14 % of the CPU's rows).
 #           So for the long searches left: EXP_BATCH=4 and more processes, one per seed
-#           range (EXP_SWEEP / EXP_GRID entries with :SEEDS)
+#           range (EXP_SPLIT, or EXP_SWEEP / EXP_GRID entries with :SEEDS)
 #   robustness  issue 21's plan robustness: the found plans of EXP_SETTING's CSVs (say
 #           EXP_SETTING=realistic) re-verified on 64 fresh randomized plants
 #           (experiments.robustness) until the deadline; ROB_ARGS: more options (say
@@ -142,6 +142,8 @@ experiments)
   # lock-step batch advances its searches one after another on the host, and alpha 0.4
   # searches take about 90 iterations to a candidate); "none": no process of that script
   # EXP_SPLIT=N: an entry without :SEEDS runs as N processes, one per range of seeds 0-99
+  [[ ${EXP_SPLIT:-1} =~ ^[1-9][0-9]*$ ]] ||
+    { echo "error: EXP_SPLIT must be a positive integer, got '$EXP_SPLIT'" >&2; exit 2; }
   split() {
     local s n=${EXP_SPLIT:-1} i
     for s in "$@"; do

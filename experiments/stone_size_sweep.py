@@ -101,11 +101,11 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
         g, ratio, m = key[:3]
         searched = m != POLICY_METHOD                  # a policy: success and episodes only
         rob = 100 * robustness.mean_robustness(by_cell.get(key, []), measured)
+        n = sweep.number
         lines.append(f"| {g} | {m} | {side[ratio]:.1f} | {s.searches} | {s.success_pct:.0f} | "
-                     + (f"{sweep.number(s.rollouts, '.2f')} | {sweep.number(s.seconds, '.2f')} | "
-                        f"{sweep.number(s.iterations, '.0f')} | "
-                        f"{sweep.number(s.contact_error_cm, '.2f')} | {sweep.number(rob, '.0f')} |"
-                        if searched
+                     + (f"{n(s.rollouts, '.2f')} | {n(s.seconds, '.2f')} | "
+                        f"{n(s.iterations, '.0f')} | {n(s.contact_error_cm, '.2f')} | "
+                        f"{n(rob, '.0f')} |" if searched
                         else "- | - | - | - | - |"))
         if s.searches < FIGURE_MIN_SHARE * len(seeds):
             undrawn += 1

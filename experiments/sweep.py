@@ -365,9 +365,18 @@ def number(x: float, spec: str) -> str:
     return "-" if x != x else format(x, spec)
 
 
+def batches_by_machine(csv_path: Path) -> dict[str, int]:
+    """The most searches run in lock step on each machine by the runs that filled
+    ``csv_path``."""
+    batches: dict[str, int] = {}
+    for r in read_rows(runs_path(csv_path)):
+        batches[r["machine"]] = max(batches.get(r["machine"], 1), int(r.get("batch_envs") or 1))
+    return batches
+
+
 def largest_batch(csv_path: Path) -> int:
     """The most searches run in lock step by the runs that filled ``csv_path`` (1: none)."""
-    return max([int(r.get("batch_envs") or 1) for r in read_rows(runs_path(csv_path))] or [1])
+    return max(batches_by_machine(csv_path).values(), default=1)
 
 
 def footer(csv_path: Path, name: str) -> str:
@@ -379,16 +388,13 @@ def footer(csv_path: Path, name: str) -> str:
     budget = " / ".join(f"{c} rollouts" if c else "none" for c in caps) or "none"
     text = (f"{name} wall time {seconds / 60:.1f} min in total, compilation included "
             f"({'; '.join(machines)}); verification budget per search: {budget}.")
-    batch = largest_batch(csv_path)
+    batches = batches_by_machine(csv_path)
+    batch = max(batches.values(), default=1)
     if batch > 1:
         searches = sum(c.searches for c in summarize(records.read(csv_path)).values())
-        per_machine: dict[str, int] = {}
-        for r in read_rows(runs_path(csv_path)):
-            per_machine[r["machine"]] = max(per_machine.get(r["machine"], 1),
-                                            int(r.get("batch_envs") or 1))
-        alone = sorted(m for m, b in per_machine.items() if b == 1)
+        alone = sorted(m for m, b in batches.items() if b == 1)
         text += (f" Searches ran in lock step, up to {batch} at once, on "
-                 f"{', '.join(sorted(m for m, b in per_machine.items() if b > 1))}"
+                 f"{', '.join(sorted(m for m, b in batches.items() if b > 1))}"
                  + (f" (one at a time on {', '.join(alone)})" if alone else "")
                  + ": a search's time there counts the whole of every verification call it "
                  "shared (the time to its answer, not its cost); "
