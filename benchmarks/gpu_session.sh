@@ -20,6 +20,7 @@
 #           EXP_SWEEP / EXP_GRID: which processes (below; default all ten); EXP_SPLIT=N:
 #           each entry without a seed range as N processes, one per range of the seeds.
 #           EXP_BATCH: searches in lock step per process (--batch-envs; default: up to 1024).
+#           EXP_PLATFORM=cpu: the processes on the machine's CPU cores, one core each (below).
 #           Measured 2026-12-23 (H200, realistic, K = 1, no rollout cap, two calls): the
 #           default's 600-700 searches per process finished 90 searches in all, because a
 #           lock-step search verifies one candidate per round and a round is one call for
@@ -142,8 +143,28 @@ experiments)
   # lock-step batch advances its searches one after another on the host, and alpha 0.4
   # searches take about 90 iterations to a candidate); "none": no process of that script
   # EXP_SPLIT=N: an entry without :SEEDS runs as N processes, one per range of seeds 0-99
+  # EXP_PLATFORM=cpu: the processes run on the machine's CPU cores instead (JAX_PLATFORMS=cpu),
+  # each pinned to a core of its own (taskset, round robin) so that XLA's thread pools do not
+  # oversubscribe them. Measured 2026-12-23 (H100, K = 1, EXP_BATCH=4 and 16, 15 and 8
+  # processes, three calls): 63 searches in all; a jump kin search of one rollout took 16-50 s
+  # there against 0.97 s (median) on the 2-core CPU, load average 45 on 16 cores: a
+  # verification call is latency-bound on the GPU (about 2 s alone, more when processes share
+  # the card), so small lock-step batches gain nothing from it
   [[ ${EXP_SPLIT:-1} =~ ^[1-9][0-9]*$ ]] ||
     { echo "error: EXP_SPLIT must be a positive integer, got '$EXP_SPLIT'" >&2; exit 2; }
+  PIN=()
+  case "${EXP_PLATFORM:-gpu}" in
+    gpu) ;;
+    cpu) export JAX_PLATFORMS=cpu; unset XLA_PYTHON_CLIENT_PREALLOCATE ;;
+    *) echo "error: EXP_PLATFORM must be gpu or cpu, got '$EXP_PLATFORM'" >&2; exit 2 ;;
+  esac
+  cores=$(nproc); core=0
+  # the command prefix of the next process: taskset to the next core on the CPU, none on the GPU
+  pin() {
+    PIN=()
+    [ "${EXP_PLATFORM:-gpu}" = cpu ] && command -v taskset > /dev/null || return 0
+    PIN=(taskset -c $core); core=$(( (core + 1) % cores ))
+  }
   split() {
     local s n=${EXP_SPLIT:-1} i
     for s in "$@"; do
@@ -155,13 +176,13 @@ experiments)
   for s in $(split ${EXP_SWEEP:-jump:kin,dyn jump:kin+adjust,dyn+adjust trot:kin,dyn trot:kin+adjust,dyn+adjust}); do
     [ "$s" = none ] && continue
     IFS=: read g m seeds <<< "$s"
-    timeout $T python3 -m experiments.stone_size_sweep --gaits $g --methods $m ${seeds:+--seeds $seeds} \
+    pin; timeout $T "${PIN[@]}" python3 -m experiments.stone_size_sweep --gaits $g --methods $m ${seeds:+--seeds $seeds} \
       --out $R/exp $EXP_ARGS > $R/sweep_${g}_${m}${seeds:+_$seeds}.txt 2>&1 &
   done
   for s in $(split ${EXP_GRID:-jump:0 jump:0.2 jump:0.4 trot:0 trot:0.2 trot:0.4}); do
     [ "$s" = none ] && continue
     IFS=: read g a seeds <<< "$s"
-    timeout $T python3 -m experiments.heuristics --gaits $g --alphas $a ${seeds:+--seeds $seeds} \
+    pin; timeout $T "${PIN[@]}" python3 -m experiments.heuristics --gaits $g --alphas $a ${seeds:+--seeds $seeds} \
       --out $R/exp $EXP_ARGS > $R/heuristics_${g}_$a${seeds:+_$seeds}.txt 2>&1 &
   done
   while [ -n "$(jobs -r)" ]; do
