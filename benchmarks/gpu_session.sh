@@ -152,7 +152,6 @@ experiments)
   # the card), so small lock-step batches gain nothing from it
   [[ ${EXP_SPLIT:-1} =~ ^[1-9][0-9]*$ ]] ||
     { echo "error: EXP_SPLIT must be a positive integer, got '$EXP_SPLIT'" >&2; exit 2; }
-  PIN=()
   case "${EXP_PLATFORM:-gpu}" in
     gpu) ;;
     cpu) export JAX_PLATFORMS=cpu; unset XLA_PYTHON_CLIENT_PREALLOCATE ;;
