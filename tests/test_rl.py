@@ -436,6 +436,27 @@ def test_experiments_layout_matches_the_sweep_generator():
     assert env_lib.terrain_config(env_lib.EnvConfig()).removed == 0
 
 
+def test_flat_layout_tiles_the_field_whatever_the_ratio():
+    """Every point of the field (inside its outer stones' centres) is on a stone top, level."""
+    for ratio in (0.3, 0.9):
+        cfg = env_lib.EnvConfig(layout="flat", ratio=ratio)
+        c = env_lib.terrain_config(cfg)
+        t = terrain_lib.make(jax.random.key(7), env_lib.terrain_ratio(cfg), c)
+        assert bool(t.present.all())
+        np.testing.assert_allclose(np.asarray(t.centers[:, 2]), 0.0)
+        hx, hy = (c.cols - 1) / 2 * c.spacing[0], (c.rows - 1) / 2 * c.spacing[1]
+        pts = np.random.default_rng(0).uniform([-hx, -hy, 0.0], [hx, hy, 0.0], (500, 3))
+        pts = jnp.asarray(pts, jnp.float32)
+        on = jax.vmap(lambda p: terrain_lib.on_stones(
+            t, terrain_lib.stone_under(t, p)[None], p[None])[0])(pts)
+        assert bool(on.all())
+    # the stone layouts leave gaps between stones
+    cfg = env_lib.EnvConfig(layout="everywhere", ratio=0.9)
+    t = terrain_lib.make(jax.random.key(7), env_lib.terrain_ratio(cfg), env_lib.terrain_config(cfg))
+    gap = jnp.asarray([[0.09, 0.0, 0.0]], jnp.float32)          # between columns 3 and 4
+    assert not bool(terrain_lib.on_stones(t, terrain_lib.stone_under(t, gap), gap)[0])
+
+
 @pytest.mark.slow
 def test_brax_ppo_train_accepts_the_env(env, monkeypatch):
     """brax's own ``ppo.train`` runs on the environment (through ``wrap_for_training``).

@@ -16,9 +16,10 @@ locomotion on risky terrains*), built on the same pieces the planner is verified
   envelope) and the policy observes ``plant.sense``'s noisy state.
 - **Terrain**: each episode draws a terrain from ``terrain.make(key, ratio)``; the robot starts
   standing on the start stones (``terrain.start_qpos``, at rest, no PD hold). The curriculum
-  parameters are ``EnvConfig.ratio`` (stone size) and ``EnvConfig.layout``: ``everywhere``
-  (no stone removed, Zhang et al.'s pre-training) or ``experiments`` (the sweep's layout: 9
-  stones removed). They are static: a curriculum stage is a training run on the same
+  parameters are ``EnvConfig.ratio`` (stone size) and ``EnvConfig.layout``: ``flat`` (the
+  stones tile the field, level and 0.18 m square whatever the ratio: flat ground with the
+  stones' seams, a walking stage before any gap), ``everywhere`` (no stone removed, Zhang et
+  al.'s pre-training) or ``experiments`` (the sweep's layout: 9 stones removed). They are static: a curriculum stage is a training run on the same
   checkpoint directory with other values (``mjxplan.rl.train``).
 
 Observations ``[O]`` (``observation_size``; Zhang et al.'s proprioception plus the terrain
@@ -131,7 +132,7 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax.envs.wrappers import training as brax_training
 
 #: Terrain layouts of the curriculum (``EnvConfig.layout``).
-LAYOUTS = ("everywhere", "experiments")
+LAYOUTS = ("flat", "everywhere", "experiments")
 #: Actions per policy step (the leg joints).
 ACTION_SIZE = 12
 #: The causes of a failure, each a ``metrics`` entry ``fail_CAUSE`` (module docstring).
@@ -154,7 +155,8 @@ class EnvConfig:
 
     Attributes:
       ratio: stone side / 0.14 m of the episodes' terrains (``terrain.RATIO_RANGE``).
-      layout: everywhere (no stone removed) or experiments (the sweep's 9 removed stones).
+      layout: flat (stones tiling the field, level, ``ratio`` ignored), everywhere (no stone
+        removed) or experiments (the sweep's 9 removed stones).
       plant: the episodes' plant: randomized (each episode its own sample), nominal or ideal.
       num_stones_obs: K, the nearest present stones observed.
       control_dt: seconds per action (a multiple of the 2 ms physics step).
@@ -249,9 +251,21 @@ def check(config: EnvConfig) -> EnvConfig:
 
 
 def terrain_config(config: EnvConfig) -> terrain_lib.TerrainConfig:
-    """The terrain generator of ``config.layout``."""
+    """The terrain generator of ``config.layout`` (``flat``: stones of side
+    ``base_side`` at ratio 1, the larger grid spacing, so that they tile the field with no
+    gap, and no jitter)."""
     base = terrain_lib.TerrainConfig()
-    return base if config.layout == "experiments" else dataclasses.replace(base, removed=0)
+    if config.layout == "experiments":
+        return base
+    if config.layout == "flat":
+        return dataclasses.replace(base, removed=0, xy_jitter=0.0, z_jitter=0.0,
+                                   base_side=max(base.spacing))
+    return dataclasses.replace(base, removed=0)
+
+
+def terrain_ratio(config: EnvConfig) -> float:
+    """The generator's ratio for ``config`` (1 for the ``flat`` layout, whose stones tile)."""
+    return 1.0 if config.layout == "flat" else config.ratio
 
 
 def observation_size(config: EnvConfig) -> int:
@@ -301,7 +315,7 @@ class SteppingStones(brax_base.Env):
         """An episode's terrain (``config.ratio``, ``config.layout``) and plant
         (``config.plant``) from ``rng``."""
         k_terrain, k_plant = jax.random.split(rng)
-        t = terrain_lib.make(k_terrain, self.config.ratio, self.terrain_config)
+        t = terrain_lib.make(k_terrain, terrain_ratio(self.config), self.terrain_config)
         return t, self.plant(k_plant)
 
     def plant(self, key: jax.Array) -> plant_lib.Plant:
