@@ -20,7 +20,9 @@
 #           EXP_SWEEP / EXP_GRID: which processes (below; default all ten); EXP_SPLIT=N:
 #           each entry without a seed range as N processes, one per range of the seeds.
 #           EXP_BATCH: searches in lock step per process (--batch-envs; default: up to 1024).
-#           EXP_PLATFORM=cpu: the processes on the machine's CPU cores, one core each (below).
+#           EXP_PLATFORM=cpu: the processes on the machine's CPU cores, one core each (below);
+#           EXP_FREE_CORES=N leaves the first N cores to a GPU job beside them (say the rl
+#           phase in a second chain), and then the processes run at nice 10.
 #           Measured 2026-12-23 (H200, realistic, K = 1, no rollout cap, two calls): the
 #           default's 600-700 searches per process finished 90 searches in all, because a
 #           lock-step search verifies one candidate per round and a round is one call for
@@ -157,12 +159,19 @@ experiments)
     cpu) export JAX_PLATFORMS=cpu; unset XLA_PYTHON_CLIENT_PREALLOCATE ;;
     *) echo "error: EXP_PLATFORM must be gpu or cpu, got '$EXP_PLATFORM'" >&2; exit 2 ;;
   esac
-  cores=$(nproc); core=0
-  # the command prefix of the next process: taskset to the next core on the CPU, none on the GPU
+  # EXP_FREE_CORES=N: cores 0..N-1 are left free (measured 2026-12-23, H100: the rl phase beside
+  # 16 pinned processes on all 16 cores ran 31 000-32 000 steps/s against 72 000-77 000 alone)
+  free=${EXP_FREE_CORES:-0}; cores=$(nproc)
+  [[ $free =~ ^[0-9]+$ ]] && [ "$free" -lt "$cores" ] ||
+    { echo "error: EXP_FREE_CORES must be an integer from 0 to $((cores - 1)), got '$free'" >&2; exit 2; }
+  core=$free
+  # the command prefix of the next process: taskset to the next core on the CPU (round robin
+  # over cores free..cores-1, at nice 10 when cores are left free), none on the GPU
   pin() {
     PIN=()
     [ "${EXP_PLATFORM:-gpu}" = cpu ] && command -v taskset > /dev/null || return 0
-    PIN=(taskset -c $core); core=$(( (core + 1) % cores ))
+    PIN=(taskset -c $core); core=$(( core + 1 < cores ? core + 1 : free ))
+    [ "$free" -gt 0 ] && PIN=(nice -n 10 "${PIN[@]}")
   }
   split() {
     local s n=${EXP_SPLIT:-1} i
