@@ -55,7 +55,7 @@
 #   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
 #           copy), so that robust_search after it in the same call searches with them
 #   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT, RL_ARGS),
-#           resumed from RL_FROM (default experiments/results/ppo; none: fresh) (results.tar.gz:
+#           resumed from RL_FROM (a run directory carried in; default none: fresh) (results.tar.gz:
 #           ppo$RL_TAG/)
 #   throughput_plants  issue 19's throughput row alone (jump, batch 8192, randomized and ideal)
 #   plants  the plant issue's figures: controller accuracy on 256 random plans per gait on the
@@ -291,15 +291,15 @@ throughput_plants)
   timeout ${THR_S:-150} python3 -m benchmarks.controller --sections throughput --batch 8192 \
     --throughput-gaits jump --plants randomized,ideal > $R/throughput.txt 2>&1; pack ;;
 rl)
-  # issue 24's PPO policy, resumed from the committed run directory when there is one
+  # issue 24's PPO policy, resumed from RL_FROM when given
   # (stage RL_RATIO / RL_LAYOUT, default big stones everywhere, up to RL_STEPS in all)
-  # RL_FROM: the run directory resumed (default experiments/results/ppo; none: a fresh run);
-  # RL_ARGS: more mjxplan.rl.train options (e.g. "--off-top-margin 0.01"; the next fresh run:
-  # "--policy-distribution normal --init-noise-std 0.1 --entropy-cost 0.001 --off-top-margin
-  # 0.01 --w-rim 0.2 --w-torque 2e-6 --w-action-bound 0.1", see the README's RL section)
+  # RL_FROM: the run directory resumed (default none: a fresh run; a run another call returned
+  # comes back in its archive and can be carried in, e.g. runs/ppo_flat);
+  # RL_ARGS: more mjxplan.rl.train options (e.g. "--off-top-margin 0.01"; the runs so far and
+  # the next one: the README's RL section)
   # RL_TAG: a suffix of the run directory and log (ppo$RL_TAG/), for runs side by side; a warm
   # machine's earlier run of the same tag is resumed, not overwritten by RL_FROM
-  P=$R/ppo$RL_TAG; F=${RL_FROM:-experiments/results/ppo}; mkdir -p $P
+  P=$R/ppo$RL_TAG; F=${RL_FROM:-none}; mkdir -p $P
   [ "$F" != none ] && [ ! -f $P/metrics.json ] && cp -r $F/. $P/ 2>/dev/null
   timeout $(left) python3 -m mjxplan.rl.train --out $P --steps ${RL_STEPS:-50000000} \
     --ratio ${RL_RATIO:-0.9} --layout ${RL_LAYOUT:-everywhere} $RL_ARGS > $R/rl_train$RL_TAG.txt 2>&1
