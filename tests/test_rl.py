@@ -450,6 +450,18 @@ def test_flat_layout_tiles_the_field_whatever_the_ratio():
         on = jax.vmap(lambda p: terrain_lib.on_stones(
             t, terrain_lib.stone_under(t, p)[None], p[None])[0])(pts)
         assert bool(on.all())
+        # the start and goal stones as the stone layouts place them, one column more behind
+        base = terrain_lib.make(jax.random.key(7), 1.0, dataclasses.replace(
+            env_lib.terrain_config(env_lib.EnvConfig()), xy_jitter=0.0))
+        rel = lambda t: np.asarray(t.centers[t.goal, :2] - t.centers[t.start, :2])  # noqa: E731
+        np.testing.assert_allclose(rel(t), rel(base), atol=1e-6)
+        rear = np.asarray(t.centers[t.start[2:]])
+        behind = jnp.asarray(rear - [c.spacing[0], 0.0, 0.0], jnp.float32)
+        assert bool(terrain_lib.on_stones(t, terrain_lib.stone_under(t, behind), behind).all())
+    # its scene has more stones, so its batched step is its own
+    flat = env_lib.SteppingStones(env_lib.EnvConfig(layout="flat"))
+    assert flat.robot.mj_model.ngeom > env_lib.SteppingStones().robot.mj_model.ngeom
+    assert flat.batched_step() is not env_lib.SteppingStones().batched_step()
     # the stone layouts leave gaps between stones
     cfg = env_lib.EnvConfig(layout="everywhere", ratio=0.9)
     t = terrain_lib.make(jax.random.key(7), env_lib.terrain_ratio(cfg), env_lib.terrain_config(cfg))

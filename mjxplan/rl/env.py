@@ -17,10 +17,11 @@ locomotion on risky terrains*), built on the same pieces the planner is verified
 - **Terrain**: each episode draws a terrain from ``terrain.make(key, ratio)``; the robot starts
   standing on the start stones (``terrain.start_qpos``, at rest, no PD hold). The curriculum
   parameters are ``EnvConfig.ratio`` (stone size) and ``EnvConfig.layout``: ``flat`` (the
-  stones tile the field, level and 0.18 m square whatever the ratio: flat ground with the
-  stones' seams, a walking stage before any gap), ``everywhere`` (no stone removed, Zhang et
-  al.'s pre-training) or ``experiments`` (the sweep's layout: 9 stones removed). They are static: a curriculum stage is a training run on the same
-  checkpoint directory with other values (``mjxplan.rl.train``).
+  stones tile the field, level and 0.18 m square whatever the ratio, with one more column
+  behind the start: flat ground with the stones' seams, a walking stage before any gap),
+  ``everywhere`` (no stone removed, Zhang et al.'s pre-training) or ``experiments`` (the
+  sweep's layout: 9 stones removed). They are static: a curriculum stage is a training run
+  on the same checkpoint directory with other values (``mjxplan.rl.train``).
 
 Observations ``[O]`` (``observation_size``; Zhang et al.'s proprioception plus the terrain
 around the robot, here the nearest stones rather than a height scan, since our terrain *is* a
@@ -251,15 +252,23 @@ def check(config: EnvConfig) -> EnvConfig:
 
 
 def terrain_config(config: EnvConfig) -> terrain_lib.TerrainConfig:
-    """The terrain generator of ``config.layout`` (``flat``: stones of side
-    ``base_side`` at ratio 1, the larger grid spacing, so that they tile the field with no
-    gap, and no jitter)."""
+    """The terrain generator of ``config.layout``. ``flat``: stones of side ``base_side`` at
+    ratio 1 as large as the larger grid spacing, so that they tile the field with no gap, no
+    jitter, and one more column behind the start (the same start and goal stones, renumbered):
+    on the stone layouts the rear feet start on the last column, and a policy's exploration
+    noise walked them off its back edge (measured: the zero action plus noise of std 0.3, 64
+    episodes of 150 actions on a tiled field without that column, all failed, a rear foot
+    past the back edge)."""
     base = terrain_lib.TerrainConfig()
     if config.layout == "experiments":
         return base
     if config.layout == "flat":
-        return dataclasses.replace(base, removed=0, xy_jitter=0.0, z_jitter=0.0,
-                                   base_side=max(base.spacing))
+        cols = base.cols + 1
+        behind = lambda stones: tuple(i // base.cols * cols + i % base.cols + 1  # noqa: E731
+                                      for i in stones)
+        return dataclasses.replace(base, cols=cols, removed=0, xy_jitter=0.0, z_jitter=0.0,
+                                   base_side=max(base.spacing), start=behind(base.start),
+                                   goal=behind(base.goal))
     return dataclasses.replace(base, removed=0)
 
 
@@ -452,12 +461,16 @@ class SteppingStones(brax_base.Env):
     def batched_step(self):
         """``jax.jit(jax.vmap(self.step))``, shared by every environment whose step is the
         same (settings other than ``ratio``, ``layout`` and ``plant``, which only ``reset``
-        reads): compiled once per process for training-time tests and evaluation alike."""
+        reads, but for the ``flat`` layout's larger scene): compiled once per process for
+        training-time tests and evaluation alike."""
         if self.robot is not robot_lib.load(num_stones=self.terrain_config.num_stones):
             if not hasattr(self, "_own_step"):           # a robot of the caller's: its own
                 self._own_step = jax.jit(jax.vmap(self.step))
             return self._own_step
-        return _batched_step(dataclasses.replace(self.config, **_RESET_ONLY))
+        # the flat layout's scene has more stones: its step is not the others'
+        layout = "flat" if self.config.layout == "flat" else _RESET_ONLY["layout"]
+        return _batched_step(dataclasses.replace(self.config, **{**_RESET_ONLY,
+                                                                 "layout": layout}))
 
     # ------------------------------------------------------------------ pieces
 
