@@ -461,16 +461,16 @@ class SteppingStones(brax_base.Env):
     def batched_step(self):
         """``jax.jit(jax.vmap(self.step))``, shared by every environment whose step is the
         same (settings other than ``ratio``, ``layout`` and ``plant``, which only ``reset``
-        reads, but for the ``flat`` layout's larger scene): compiled once per process for
-        training-time tests and evaluation alike."""
+        reads, unless the layout's scene has another stone count): compiled once per process
+        for training-time tests and evaluation alike."""
         if self.robot is not robot_lib.load(num_stones=self.terrain_config.num_stones):
             if not hasattr(self, "_own_step"):           # a robot of the caller's: its own
                 self._own_step = jax.jit(jax.vmap(self.step))
             return self._own_step
-        # the flat layout's scene has more stones: its step is not the others'
-        layout = "flat" if self.config.layout == "flat" else _RESET_ONLY["layout"]
-        return _batched_step(dataclasses.replace(self.config, **{**_RESET_ONLY,
-                                                                 "layout": layout}))
+        key = dataclasses.replace(self.config, **_RESET_ONLY)
+        if terrain_config(key).num_stones != self.terrain_config.num_stones:
+            key = dataclasses.replace(key, layout=self.config.layout)   # a scene of its own
+        return _batched_step(key)
 
     # ------------------------------------------------------------------ pieces
 
