@@ -430,6 +430,40 @@ def test_env_config_errors(env):
         env_lib.wrap_for_training(env, randomization_fn=lambda s, r: s)
 
 
+def test_gait_clock_observes_its_phase_and_pays_the_trot_schedule(env, fns):
+    """With ``gait_period`` the observation ends in the clock's (sin, cos), the rest as
+    without it, and ``w_gait`` pays the fraction of feet whose contact matches the trot
+    schedule (FL + RR in the air for the first half period, FR + RL for the second; all
+    four in stance on the goal); without a clock the term is 0."""
+    reset, _ = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(0), B))
+    cfg = dataclasses.replace(env.config, gait_period=0.4, w_gait=0.5)
+    clocked = env_lib.SteppingStones(cfg, robot=env.robot)
+    assert clocked.observation_size == env.observation_size + 2
+    keys = jax.random.split(jax.random.PRNGKey(1), B)
+    obs = np.asarray(jax.vmap(clocked.observe)(s.pipeline_state, s.info, keys))
+    plain = np.asarray(jax.vmap(env.observe)(s.pipeline_state, s.info, keys))
+    np.testing.assert_array_equal(obs[:, :-2], plain)
+    np.testing.assert_allclose(obs[:, -2:], [[0.0, 1.0]] * B, atol=1e-6)    # t = 0
+    later = {**s.info, "t": s.info["t"] + 5}                        # phase 5 * 0.02 / 0.4
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(clocked.observe)(s.pipeline_state, later, keys))[:, -2:],
+        [[1.0, 0.0]] * B, atol=1e-6)
+    assert env_lib.trot_schedule(jnp.float32(0.25)).tolist() == [False, True, True, False]
+    assert env_lib.trot_schedule(jnp.float32(0.75)).tolist() == [True, False, False, True]
+    t = jnp.int32(5)
+    standing, trotting = jnp.ones(4, bool), jnp.asarray([False, True, True, False])
+    assert float(clocked.gait_reward(t, standing, jnp.bool_(False))) == pytest.approx(0.25)
+    assert float(clocked.gait_reward(t, trotting, jnp.bool_(False))) == pytest.approx(0.5)
+    assert float(clocked.gait_reward(t, standing, jnp.bool_(True))) == pytest.approx(0.5)
+    assert float(clocked.gait_reward(t + 10, trotting, jnp.bool_(False))) == 0.0
+    assert float(env.gait_reward(t, trotting, jnp.bool_(False))) == 0.0
+    with pytest.raises(env_lib.EnvError, match="w_gait needs a gait clock"):
+        env_lib.EnvConfig(w_gait=0.5)
+    with pytest.raises(env_lib.EnvError, match="gait_period"):
+        env_lib.EnvConfig(gait_period=0.01, w_gait=0.5)
+
+
 def test_experiments_layout_matches_the_sweep_generator():
     c = env_lib.terrain_config(env_lib.EnvConfig(layout="experiments"))
     assert c == terrain_lib.TerrainConfig()

@@ -30,7 +30,8 @@ list of stones), all from the measured (noisy) state, positions in the base fram
     joint angles - home pose [12], the episode's standing pose - home pose [12], joint speeds
     x 0.1 [12], gravity direction [3], base angular velocity x 0.25 [3], base linear
     velocity [3], previous action [12], the K = ``num_stones_obs`` present stones nearest the
-    base: top centre (x, y, z) and side [K, 4], the four goal stones' top centres [4, 3].
+    base: top centre (x, y, z) and side [K, 4], the four goal stones' top centres [4, 3]; with
+    a gait clock (``gait_period`` > 0) also its phase, (sin, cos) of 2 pi phase [2].
 
 Actions ``[12]`` in [-1, 1] (brax's tanh-normal policy): joint position targets ``q_stand +
 action_scale * action``, tracked by a joint PD (``kp``, ``kd``) at every physics step on the
@@ -54,6 +55,8 @@ on stones, no body contact, smooth actions; weights in ``EnvConfig``):
     - w_action_bound * sum(max(|raw action| - 1, 0)^2)   (0 by default)
     + w_air_time * sum over the feet touching down of (air time - air_time_target)
                                                (0 by default; not once every foot is on the goal)
+    + w_gait * (fraction of feet whose contact matches the gait clock's trot schedule)
+                                               (0 by default; all four in stance once on the goal)
 
 where the goal base position is the goal stones' centroid less the nominal stance's (as
 ``terrain.start_qpos`` places the base on the start stones). The cap and the termination
@@ -93,7 +96,7 @@ step: ``success``, ``failure`` (0 / 1), ``progress`` (m), ``on_goal``; the failu
 may have several, and ``failure`` is 1 exactly when one is); and the reward's terms,
 weighted and signed as they enter it (``reward_progress``, ``reward_goal``,
 ``reward_success``, ``reward_termination``, ``reward_torque``, ``reward_action_rate``,
-``reward_rim``, ``reward_action_bound``, ``reward_air_time``: their sum is the reward, each made finite apart, so a non-finite torque does
+``reward_rim``, ``reward_action_bound``, ``reward_air_time``, ``reward_gait``: their sum is the reward, each made finite apart, so a non-finite torque does
 not wipe the termination penalty).
 
 Episodes are reset with a **fresh** terrain and plant (``ResampleAutoReset``), not to the
@@ -140,7 +143,7 @@ ACTION_SIZE = 12
 FAILURE_CAUSES = ("collision", "fallen", "off_top", "nonfinite")
 #: The reward terms, each a ``metrics`` entry ``reward_TERM`` (module docstring).
 REWARD_TERMS = ("progress", "goal", "success", "termination", "torque", "action_rate", "rim",
-                "action_bound", "air_time")
+                "action_bound", "air_time", "gait")
 #: The keys of ``State.metrics``, in order.
 METRICS = ("success", "failure", "progress", "on_goal", *(f"fail_{c}" for c in FAILURE_CAUSES),
            *(f"reward_{t}" for t in REWARD_TERMS))
@@ -192,6 +195,14 @@ class EnvConfig:
         500-action episode); the progress term alone did not make it step. 0: off (as those
         runs trained).
       air_time_target: the air time (s) at which a step earns nothing.
+      gait_period: the period (s) of a trot clock, 0: none (as every run before it). With a
+        clock the policy observes its phase and ``w_gait`` pays for each foot whose contact
+        matches the schedule (``trot_schedule``): the diagonal pair FL + RR in the air for
+        the first half of each period, FR + RL for the second; all four in stance once every
+        foot is on its goal stone. Periodic gait rewards of this kind (Siekmann et al. 2021)
+        give a stepping signal from the first update on, which the progress and air-time
+        terms did not (no policy of the six runs before stepped).
+      w_gait: weight of the gait clock's contact match (per action; at most ``w_gait``).
     """
 
     ratio: float = 0.9
@@ -215,6 +226,8 @@ class EnvConfig:
     w_action_bound: float = 0.0
     w_air_time: float = 0.0
     air_time_target: float = 0.2
+    gait_period: float = 0.0
+    w_gait: float = 0.0
 
     def __post_init__(self):
         check(self)
@@ -240,6 +253,11 @@ def check(config: EnvConfig) -> EnvConfig:
         raise EnvError(f"progress_speed_cap must be positive, got {config.progress_speed_cap}")
     if config.air_time_target < 0:
         raise EnvError(f"air_time_target must be >= 0, got {config.air_time_target}")
+    if config.gait_period < 0 or 0 < config.gait_period < 2 * config.control_dt:
+        raise EnvError(f"gait_period must be 0 (no clock) or at least two actions "
+                       f"({2 * config.control_dt} s), got {config.gait_period}")
+    if config.w_gait != 0 and config.gait_period == 0:
+        raise EnvError("w_gait needs a gait clock: give gait_period > 0")
     if config.off_top_margin < 0:
         raise EnvError(f"off_top_margin must be >= 0, got {config.off_top_margin}")
     if config.check_period < config.control_dt:
@@ -278,8 +296,24 @@ def terrain_ratio(config: EnvConfig) -> float:
 
 
 def observation_size(config: EnvConfig) -> int:
-    """O: 12 + 12 + 12 + 3 + 3 + 3 + 12 + 4 K + 12."""
-    return 69 + 4 * config.num_stones_obs
+    """O: 12 + 12 + 12 + 3 + 3 + 3 + 12 + 4 K + 12 (+ 2 with a gait clock)."""
+    return 69 + 4 * config.num_stones_obs + (2 if config.gait_period > 0 else 0)
+
+
+#: The trot clock's diagonal pairs, in ``robot.LEGS`` order (FL, FR, RL, RR): 0 swings in the
+#: first half of the period (FL, RR), 1 in the second (FR, RL).
+TROT_PAIR = (0, 1, 1, 0)
+
+
+def gait_phase(config: EnvConfig, t: jax.Array) -> jax.Array:
+    """The gait clock's phase in [0, 1) after ``t`` actions (``gait_period`` > 0)."""
+    return jnp.mod(t * config.control_dt / config.gait_period, 1.0)
+
+
+def trot_schedule(phase: jax.Array) -> jax.Array:
+    """[4] bool: which feet the trot clock wants in stance at ``phase``."""
+    swinging = jnp.where(phase < 0.5, 0, 1)
+    return jnp.asarray(TROT_PAIR) != swinging
 
 
 class SteppingStones(brax_base.Env):
@@ -441,6 +475,7 @@ class SteppingStones(brax_base.Env):
                 jnp.maximum(jnp.abs(raw) - 1.0, 0.0) ** 2),
             "reward_air_time": cfg.w_air_time * jnp.sum(f(touch_down) * (
                 air_time - cfg.air_time_target)) * f(~jnp.all(on_goal)),
+            "reward_gait": self.gait_reward(t, touching, jnp.all(on_goal)),
         }
         terms = {k: rollout_lib.sanitize(v) for k, v in terms.items()}
         reward = sum(terms.values())
@@ -484,6 +519,17 @@ class SteppingStones(brax_base.Env):
         """[2] the base position over the goal stones (``terrain.start_qpos``'s placement)."""
         return terrain.centers[terrain.goal, :2].mean(0) - self._stance_xy
 
+    def gait_reward(self, t: jax.Array, touching: jax.Array, all_on_goal: jax.Array
+                    ) -> jax.Array:
+        """``w_gait`` * the fraction of feet whose contact ``touching`` [4] matches the trot
+        clock after ``t`` actions (every foot in stance once ``all_on_goal``); 0 without a
+        clock."""
+        cfg = self.config
+        if cfg.gait_period == 0:
+            return jnp.zeros((), jnp.float32)
+        stance = trot_schedule(gait_phase(cfg, t)) | all_on_goal
+        return cfg.w_gait * (touching == stance).astype(jnp.float32).mean()
+
     def contact_points(self, d: mjx.Data) -> jax.Array:
         """[4, 3] the feet's true contact points (sphere centres less the radius in z)."""
         pts = d.geom_xpos[self.robot.ids.foot_geom]
@@ -510,6 +556,9 @@ class SteppingStones(brax_base.Env):
         obs = jnp.concatenate([q.ravel(), (info["q_stand"] - self.q_home).ravel(),
                                0.1 * dq.ravel(), gravity, 0.25 * angvel, linvel,
                                info["last_action"], stones.ravel(), goal.ravel()])
+        if self.config.gait_period > 0:
+            angle = 2 * jnp.pi * gait_phase(self.config, info["t"])
+            obs = jnp.concatenate([obs, jnp.stack([jnp.sin(angle), jnp.cos(angle)])])
         return rollout_lib.sanitize(obs).astype(jnp.float32)
 
 
