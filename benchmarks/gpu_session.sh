@@ -90,6 +90,16 @@ pack() { tar czf $OUT/.results.$BASHPID -C $R . && mv $OUT/.results.$BASHPID $OU
 # seconds left before DEADLINE (default 570 s after the start: the device call's limit is 600)
 # (at least 1: timeout 0 would mean no limit)
 left() { local l=$(( ${DEADLINE:-570} - SECONDS )); echo $(( l > 1 ? l : 1 )); }
+# predictor_sets GAIT LOG FLAT_N FLAT_DIR LEVEL_N LEVEL_DIR [collect options]: the predictors'
+# two sets, flat ground with commanded heights (as the data phase's) and a level field
+# (--height 0), logs $R/LOGcollect_GAIT.txt and $R/LOGpcollect_GAIT.txt
+predictor_sets() {
+  local g=$1 log=$2 fn=$3 fd=$4 ln=$5 ld=$6; shift 6
+  timeout $(left) python3 -m mjxplan.collect --gait $g --transitions $fn --num-envs 16384 \
+    --plan-length 9 --seed 0 --no-progress --out $fd "$@" > $R/${log}collect_$g.txt 2>&1
+  timeout $(left) python3 -m mjxplan.collect --gait $g --transitions $ln --num-envs 16384 \
+    --plan-length 8 --seed 5 --height 0 --no-progress --out $ld "$@" > $R/${log}pcollect_$g.txt 2>&1
+}
 nvidia-smi -L | tee $R/gpu.txt
 for phase in "$@"; do
 case "$phase" in
@@ -116,10 +126,7 @@ union)
   # phase's sets) and the level-field data (the predictor phase's): they are told how far a
   # target floats above the ground (networks.predict_transition above_ground)
   for g in ${UNION_GAITS:-jump trot}; do
-    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions 143000 --num-envs 16384 \
-      --plan-length 9 --seed 0 --no-progress --out /tmp/data/$g > $R/collect_$g.txt 2>&1
-    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions 131072 --num-envs 16384 \
-      --plan-length 8 --seed 5 --height 0 --no-progress --out /tmp/pdata/$g > $R/pcollect_$g.txt 2>&1
+    predictor_sets $g "" 143000 /tmp/data/$g 131072 /tmp/pdata/$g
     timeout $(left) python3 -m mjxplan.train --data /tmp/data/$g /tmp/pdata/$g --out $R/uck/$g \
       --networks predictor > $R/utrain_$g.txt 2>$R/utrain_log_$g.txt
     pack
@@ -244,11 +251,7 @@ nominal_predictor)
   # on the nominal plant; trained on their union (npck/GAIT) and on the level field alone
   # (npck_level/GAIT)
   for g in ${NP_GAITS:-jump}; do
-    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions ${NP_N:-143000} --num-envs 16384 \
-      --plan-length 9 --seed 0 --plant nominal --no-progress --out /tmp/ndata/$g > $R/ncollect_$g.txt 2>&1
-    timeout $(left) python3 -m mjxplan.collect --gait $g --transitions ${NP_PN:-131072} --num-envs 16384 \
-      --plan-length 8 --seed 5 --height 0 --plant nominal --no-progress --out /tmp/npdata/$g \
-      > $R/npcollect_$g.txt 2>&1
+    predictor_sets $g n ${NP_N:-143000} /tmp/ndata/$g ${NP_PN:-131072} /tmp/npdata/$g --plant nominal
     pack
     timeout $(left) python3 -m mjxplan.train --data /tmp/ndata/$g /tmp/npdata/$g --out $R/npck/$g \
       --networks predictor > $R/nptrain_$g.txt 2>$R/nptrain_log_$g.txt
