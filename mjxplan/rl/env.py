@@ -201,7 +201,9 @@ class EnvConfig:
         the first half of each period, FR + RL for the second; all four in stance once every
         foot is on its goal stone. Periodic gait rewards of this kind (Siekmann et al. 2021)
         give a stepping signal from the first update on, which the progress and air-time
-        terms did not (no policy of the six runs before stepped).
+        terms did not (no policy of the six runs before stepped). The first run with it
+        (period 0.4 s, ``w_gait`` 0.5, the flat layout, 128 environments on a 2-core CPU;
+        ``experiments/results/ppo_gait_cpu``) reached 68-75 % training success in 1.1 M steps.
       w_gait: weight of the gait clock's contact match (per action; at most ``w_gait``).
     """
 
