@@ -25,6 +25,7 @@ from mjxplan.rl import env as env_lib        # noqa: E402
 from mjxplan.rl import evaluate as eval_lib  # noqa: E402
 from mjxplan.rl import policy as policy_lib  # noqa: E402
 from mjxplan.rl import train as train_lib    # noqa: E402
+from mjxplan.rl import wrappers             # noqa: E402
 
 B = 2
 #: The tiny CPU configuration: 4 environments, 40 environment steps per training step.
@@ -223,7 +224,7 @@ class _Draws(env_lib.brax_base.Env):
 
 def test_training_wrapper_resamples_finished_episodes():
     base = _Draws()
-    wrapped = env_lib.wrap_for_training(base, episode_length=5)
+    wrapped = wrappers.wrap_for_training(base, episode_length=5)
     s = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(3), 3))
     first = np.asarray(s.info["draw"])
     step = jax.jit(wrapped.step)
@@ -427,7 +428,7 @@ def test_env_config_errors(env):
     with pytest.raises(env_lib.EnvError, match="air_time_target"):
         env_lib.EnvConfig(air_time_target=-0.1)
     with pytest.raises(env_lib.EnvError, match="randomization_fn"):
-        env_lib.wrap_for_training(env, randomization_fn=lambda s, r: s)
+        wrappers.wrap_for_training(env, randomization_fn=lambda s, r: s)
 
 
 def test_gait_clock_observes_its_phase_and_pays_the_trot_schedule(env, fns):
@@ -523,7 +524,7 @@ def test_brax_ppo_train_accepts_the_env(env, monkeypatch):
     _, params, _ = ppo.train(
         env, num_timesteps=40, episode_length=20, num_envs=4, batch_size=4, num_minibatches=2,
         unroll_length=5, num_updates_per_batch=1, num_evals=0, run_evals=False,
-        wrap_env_fn=env_lib.wrap_for_training, use_pmap_on_reset=False,
+        wrap_env_fn=wrappers.wrap_for_training, use_pmap_on_reset=False,
         network_factory=functools.partial(pn.make_ppo_networks,
                                           policy_hidden_layer_sizes=(32, 32),
                                           value_hidden_layer_sizes=(32, 32)))

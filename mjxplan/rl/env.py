@@ -2,9 +2,10 @@
 
 ``SteppingStones`` is a ``brax.envs.base.Env``: ``reset(rng) -> State`` and ``step(state,
 action) -> State`` are pure functions of one environment (``jit`` them; ``vmap`` them, or wrap
-the env with ``wrap_for_training`` as brax's ``ppo.train(wrap_env_fn=...)`` does). It is the
-baseline of the paper's Fig. 3 (a policy trained as in Zhang et al. 2023, *Learning agile
-locomotion on risky terrains*), built on the same pieces the planner is verified with:
+the env with ``rl.wrappers.wrap_for_training`` as brax's ``ppo.train(wrap_env_fn=...)``
+does). It is the baseline of the paper's Fig. 3 (a policy trained as in Zhang et al. 2023,
+*Learning agile locomotion on risky terrains*), built on the same pieces the planner is
+verified with:
 
 - **Robot and scene**: ``robot.load(num_stones=S)``; each episode's terrain is written into
   the model's per-world fields (``terrain.world_model``), so one compiled step serves every
@@ -96,14 +97,15 @@ step: ``success``, ``failure`` (0 / 1), ``progress`` (m), ``on_goal``; the failu
 may have several, and ``failure`` is 1 exactly when one is); and the reward's terms,
 weighted and signed as they enter it (``reward_progress``, ``reward_goal``,
 ``reward_success``, ``reward_termination``, ``reward_torque``, ``reward_action_rate``,
-``reward_rim``, ``reward_action_bound``, ``reward_air_time``, ``reward_gait``: their sum is the reward, each made finite apart, so a non-finite torque does
-not wipe the termination penalty).
+``reward_rim``, ``reward_action_bound``, ``reward_air_time``, ``reward_gait``: their sum is
+the reward, each made finite apart, so a non-finite torque does not wipe the termination
+penalty).
 
-Episodes are reset with a **fresh** terrain and plant (``ResampleAutoReset``), not to the
-first state as brax's ``AutoResetWrapper`` does: each episode its own sample. Under ``vmap`` a
-reset (terrain, plant, inverse kinematics, observation; no physics: the next step's
-``mjx.step`` runs the forward pass) is computed for every environment at every step and kept
-where an episode ended.
+Episodes are reset with a **fresh** terrain and plant (``rl.wrappers.ResampleAutoReset``),
+not to the first state as brax's ``AutoResetWrapper`` does: each episode its own sample.
+Under ``vmap`` a reset (terrain, plant, inverse kinematics, observation; no physics: the next
+step's ``mjx.step`` runs the forward pass) is computed for every environment at every step
+and kept where an episode ended.
 
 Shape legend: ``O`` observation size, ``K`` observed stones, ``S`` stones, ``N`` physics steps
 per action, ``B`` batch.
@@ -133,7 +135,6 @@ from mjxplan.robot import Robot, mjx
 with contextlib.redirect_stdout(io.StringIO()):
     # brax imports mujoco.mjx's optional Warp backend, which prints a notice on stdout.
     from brax.envs import base as brax_base
-    from brax.envs.wrappers import training as brax_training
 
 #: Terrain layouts of the curriculum (``EnvConfig.layout``).
 LAYOUTS = ("flat", "everywhere", "experiments")
@@ -571,51 +572,3 @@ _RESET_ONLY = {"ratio": 1.0, "layout": "everywhere", "plant": "randomized"}
 @functools.lru_cache(maxsize=8)
 def _batched_step(config: EnvConfig):
     return jax.jit(jax.vmap(SteppingStones(config).step))
-
-
-class ResampleAutoReset(brax_training.Wrapper):
-    """Resets a batch's finished episodes with a fresh terrain and plant (brax's
-    ``AutoResetWrapper`` returns them to their first state instead). Wraps
-    ``EpisodeWrapper(VmapWrapper(env))``; its ``reset`` keys [B, 2]."""
-
-    def __init__(self, env: brax_training.Wrapper, base: SteppingStones):
-        super().__init__(env)
-        self.base = base
-
-    def reset(self, rng: jax.Array) -> brax_base.State:
-        state = self.env.reset(rng)
-        state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 1))(rng)
-        return state
-
-    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
-        steps = jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"])
-        state.info.update(steps=steps)
-        state = state.replace(done=jnp.zeros_like(state.done))
-        state = self.env.step(state, action)
-        keys = jax.vmap(jax.random.split)(state.info["reset_key"])                # [B, 2, 2]
-        fresh = jax.vmap(self.base.reset)(keys[:, 1])
-        done = state.done > 0
-
-        def pick(new, old):
-            return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
-
-        info = dict(state.info)
-        for k in fresh.info:
-            info[k] = jax.tree.map(pick, fresh.info[k], state.info[k])
-        info["reset_key"] = keys[:, 0]
-        return state.replace(pipeline_state=jax.tree.map(pick, fresh.pipeline_state,
-                                                         state.pipeline_state),
-                             obs=pick(fresh.obs, state.obs), info=info)
-
-
-def wrap_for_training(env: SteppingStones, episode_length: int = 500, action_repeat: int = 1,
-                      randomization_fn=None) -> brax_training.Wrapper:
-    """brax's training wrappers with fresh episodes on reset (``wrap_env_fn`` of brax's
-    ``ppo.train``): ``ResampleAutoReset(EpisodeWrapper(VmapWrapper(env)))``. The plant and
-    terrain are randomized by the env itself; ``randomization_fn`` must be None."""
-    if randomization_fn is not None:
-        raise EnvError("SteppingStones randomizes its own plants and terrains; "
-                       "randomization_fn must be None")
-    inner = brax_training.EpisodeWrapper(brax_training.VmapWrapper(env), episode_length,
-                                         action_repeat)
-    return ResampleAutoReset(inner, env)

@@ -55,6 +55,7 @@ import optax
 from mjxplan import cli
 from mjxplan import records
 from mjxplan.rl import env as env_lib
+from mjxplan.rl import wrappers
 from mjxplan.rl.checkpoints import FORMAT, CheckpointError, latest_meta, restore, save
 from mjxplan.rl.policy import (PPOConfig, init_state, make_networks, make_optimizer,
                                ppo_losses, ppo_networks, running_statistics)
@@ -73,7 +74,7 @@ class Trainer:
 
     Attributes:
       env: the environment.
-      training_env: it wrapped for training (``env.wrap_for_training``).
+      training_env: it wrapped for training (``wrappers.wrap_for_training``).
       networks: brax's PPO networks.
       init: ``init(key [2]) -> TrainingState``.
       reset: ``reset(keys [B, 2]) -> env State [B]`` (jitted).
@@ -98,7 +99,7 @@ def trainer(env_config: env_lib.EnvConfig, ppo: PPOConfig) -> Trainer:
     """The training functions of a setting, built and jitted once per process (cached, so a
     resumed call in the same process reuses the compilation)."""
     env = env_lib.SteppingStones(env_config)
-    train_env = env_lib.wrap_for_training(env, ppo.episode_length)
+    train_env = wrappers.wrap_for_training(env, ppo.episode_length)
     net = make_networks(env.observation_size, ppo)
     make_policy = ppo_networks.make_inference_fn(net)
     optimizer = make_optimizer(ppo)
