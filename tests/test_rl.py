@@ -341,6 +341,36 @@ def test_normal_policy_starts_at_its_noise_std():
     assert np.allclose(std, 0.25, rtol=1e-5)
 
 
+def test_a_new_stage_may_reset_the_observation_normaliser():
+    """``begin_stage``: a changed setting appends a stage; with ``reset_normalizer`` a resumed
+    run's new stage gets a fresh normaliser (an input constant in the last stage had spread
+    0, floored at 1e-6) and keeps its parameters; the same setting again resets nothing."""
+    ppo = policy_lib.PPOConfig(policy_hidden="8", value_hidden="8")
+    net = policy_lib.make_networks(6, ppo)
+    fresh = policy_lib.init_state(net, ppo, 6, jax.random.PRNGKey(0))
+    data = jnp.stack([jnp.linspace(0, 1, 16)] * 5 + [jnp.full((16,), 0.18)], axis=-1)
+    trained = fresh.replace(
+        normalizer_params=policy_lib.running_statistics.update(fresh.normalizer_params, data),
+        params=jax.tree.map(lambda x: x + 1, fresh.params))
+    assert float(trained.normalizer_params.std[-1]) == pytest.approx(1e-6)   # constant input
+    flat = {"env": {"layout": "flat"}, "ppo": {}}
+    stones = {"env": {"layout": "everywhere"}, "ppo": {}}
+    ts, stages = train_lib.begin_stage(fresh, fresh, [], 0, flat, reset_normalizer=True)
+    assert ts is fresh and stages == [{"from_env_steps": 0, **flat}]      # a fresh run
+    kept, same = train_lib.begin_stage(trained, fresh, stages, 40, flat, True)
+    assert kept is trained and same == stages                             # the same stage
+    kept, two = train_lib.begin_stage(trained, fresh, stages, 40, stones)
+    assert kept is trained and two[-1] == {"from_env_steps": 40, **stones}
+    reset, two = train_lib.begin_stage(trained, fresh, stages, 40, stones, True)
+    assert two[-1] == {"from_env_steps": 40, **stones, "normalizer_reset": True}
+    assert int(reset.normalizer_params.count) == 0
+    assert np.all(np.asarray(reset.normalizer_params.std) == 1)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), reset.params,
+                                     trained.params))
+    again, three = train_lib.begin_stage(reset, fresh, two, 80, stones, True)
+    assert again is reset and three == two                                # resumed: no reset
+
+
 @pytest.mark.parametrize("distribution", policy_lib.POLICY_DISTRIBUTIONS)
 def test_untrained_policy_stands_once_observations_are_normalised(env, fns, distribution):
     """The environment's first observations, normalised, leave the untrained policy's mean

@@ -23,7 +23,8 @@ rerun continues up to it and stops at the first chunk boundary at or past it (no
 the newest checkpoint is there already). A **curriculum stage** is a rerun with a larger
 ``--steps`` and other environment settings (``--ratio``, ``--layout``, ``--plant``...): the
 policy, optimizer and normaliser carry over (the observation size and network sizes must
-match); ``metrics.json`` lists the stages.
+match; ``--reset-normalizer`` re-estimates the normaliser in the new stage: ``begin_stage``);
+``metrics.json`` lists the stages.
 
 Outputs in ``DIR``: ``checkpoints/`` (Orbax), ``metrics.json`` (rewritten after every chunk:
 environment steps, training wall time with compilation apart, machine, the learning curve per
@@ -225,9 +226,9 @@ class RunResult:
 
 def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
           ppo: PPOConfig = PPOConfig(), progress: Callable[[str], None] = print,
-          plot: bool = True) -> RunResult:
+          plot: bool = True, reset_normalizer: bool = False) -> RunResult:
     """Trains in ``out`` up to ``steps`` environment steps, resuming from its newest
-    checkpoint (see the module docstring)."""
+    checkpoint (see the module docstring). ``reset_normalizer``: see ``begin_stage``."""
     out = Path(out)
     t_compile = time.perf_counter()
     tr = trainer(env_config, ppo)
@@ -251,9 +252,8 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
                 ) != (tr.env.observation_size, ppo.policy_hidden, ppo.value_hidden):
             raise CheckpointError(f"checkpoint in {out} has other networks or observations")
     setting = {"env": dataclasses.asdict(env_config), "ppo": dataclasses.asdict(ppo)}
-    if env_steps < steps and (not stages
-                              or {k: stages[-1][k] for k in ("env", "ppo")} != setting):
-        stages.append({"from_env_steps": env_steps, **setting})     # only when it trains
+    if env_steps < steps:                                           # only when it trains
+        ts, stages = begin_stage(ts, template, stages, env_steps, setting, reset_normalizer)
     if env_steps >= steps:
         progress(f"{out}: {env_steps:,} environment steps already (--steps {steps:,}); "
                  f"nothing to do")
@@ -308,6 +308,32 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
     if plot:
         _plot(out, doc, progress)
     return RunResult(env_steps, chunks, resumed, compile_s, this_wall, doc)
+
+
+def begin_stage(ts, fresh, stages: list[dict], env_steps: int, setting: dict,
+                reset_normalizer: bool = False) -> tuple[Any, list[dict]]:
+    """The training state and stages to train ``setting`` from: a new stage is appended
+    when ``setting`` (``{"env": ..., "ppo": ...}``) differs from the last stage's (the first
+    stage of a fresh run included); the same setting goes on in its stage.
+
+    ``reset_normalizer``: a new stage of a resumed run (``stages`` not empty) starts with
+    ``fresh``'s observation normaliser (brax's initial state, re-estimated from the new
+    stage's data from its first training step on), and the stage records
+    ``"normalizer_reset": true``; parameters and optimizer state carry over. Why: an input
+    that is constant through a stage keeps the normaliser's floor of 1e-6 as its spread, so
+    the next stage's values of it normalise to the clip (``PPOConfig.observation_clip``),
+    through first-layer weights that never learned. Measured: after the flat stage
+    (1.13 M steps) the stone sides and the standing pose's offsets (24 of the 119 inputs)
+    had spread 0; on stones everywhere at ratio 1 the policy's raw actions left [-1, 1]
+    (``reward_action_bound`` -5 to -12 per action, failures 96-100 %, from the first chunk).
+    Rerunning a stage that has started (a resumed interruption) resets nothing."""
+    if stages and {k: stages[-1][k] for k in ("env", "ppo")} == setting:
+        return ts, stages
+    stage = {"from_env_steps": env_steps, **setting}
+    if reset_normalizer and stages:
+        ts = ts.replace(normalizer_params=fresh.normalizer_params)
+        stage["normalizer_reset"] = True
+    return ts, [*stages, stage]
 
 
 def episode_means(stats: dict) -> dict:
@@ -389,6 +415,10 @@ def parser() -> cli.Parser:
                    metavar="S", help="the run directory's total environment steps (all "
                                      "stages); a rerun continues up to it")
     p.add_argument("--no-plot", action="store_true", help="skip learning_curve.png")
+    p.add_argument("--reset-normalizer", action="store_true",
+                   help="a new curriculum stage starts with a fresh observation normaliser, "
+                        "re-estimated from its own data (inputs constant in the last stage "
+                        "would otherwise normalise to the clip)")
     cli.add_config_arguments(p.add_argument_group("environment (mjxplan.rl.env.EnvConfig)"),
                              env_lib.EnvConfig)
     cli.add_config_arguments(p.add_argument_group("PPO"), PPOConfig)
@@ -406,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
     cli.enable_compilation_cache()
     try:
         latest_meta(args.out)                       # an unreadable checkpoint: one line, now
-        r = train(args.out, args.steps, env_config, ppo, plot=not args.no_plot)
+        r = train(args.out, args.steps, env_config, ppo, plot=not args.no_plot,
+                  reset_normalizer=args.reset_normalizer)
     except (CheckpointError, env_lib.EnvError) as e:
         p.error(str(e))
     except OSError as e:
