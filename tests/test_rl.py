@@ -298,6 +298,12 @@ def test_evaluation_writes_valid_records(untrained, fns, tmp_path, capsys):
     assert eval_lib.main(argv) == 0                            # resumable: nothing new
     assert "nothing to do" in capsys.readouterr().out
     assert len(records.read(csv)) == 2
+    # The curriculum's layout, every stone present: its own label, one more row.
+    assert eval_lib.main([*argv[:3], "0", *argv[4:], "--layout", "everywhere"]) == 0
+    rows = records.records(csv)
+    assert len(rows) == 3 and rows[-1].networks == f"{out.name}@everywhere"
+    with pytest.raises(env_lib.EnvError, match="flat"):
+        eval_lib.evaluate(out, [0], [0.7], layout="flat")
 
 
 def _one_line_error(main, argv, capsys):
@@ -435,6 +441,7 @@ def test_train_unreadable_checkpoint(tmp_path, capsys):
     (["--seeds", "a-b"], "--seeds"),
     (["--ratios", "0.7,2"], "ratio"),
     (["--plant", "robot"], "plant"),
+    (["--layout", "flat"], "--layout"),
 ])
 def test_evaluate_bad_options(tmp_path, capsys, extra, words):
     argv = ["--policy", str(tmp_path), "--out", str(tmp_path / "x.csv"), *extra]

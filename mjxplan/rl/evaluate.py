@@ -8,6 +8,10 @@ stones removed), the nominal plant (``--plant``), the robot standing at rest on 
 the policy's deterministic action (the mean) for up to ``--episode-length`` actions (default:
 the training's); success is the environment's test, verification's (``mjxplan.rl.env``: the
 goal held at three checks, no body contact, no fall, every foot contact on a stone top).
+``--layout everywhere`` runs the curriculum's layout with no stone removed instead
+(``env.terrain_config``; same seeds and ratios), to judge a policy on the stones of its
+training stage; its rows' ``networks`` label ends in ``@everywhere`` so that they cannot pass
+for the sweep's. The flat layout has no stone size (its stones tile the field) and is refused.
 Environments run ``--batch-envs`` at a time, one compiled call per action (the last batch
 padded).
 
@@ -48,6 +52,9 @@ from mjxplan.rl.checkpoints import CheckpointError, checkpoint_dir
 METHOD = "ppo"
 #: The records' kinematic envelope of the policy's rows (it has none).
 KINEMATICS = "none"
+#: Layouts an evaluation runs on (``--layout``): the sweep's, and the curriculum's with every
+#: stone present.
+LAYOUTS = ("experiments", "everywhere")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,16 +111,21 @@ def make_runner(env: env_lib.SteppingStones, policy, episode_length: int):
 def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
              out: str | Path | None = None, plant: str = "nominal", gait: str = "trot",
              label: str | None = None, episode_length: int | None = None,
-             batch_envs: int | None = None,
+             batch_envs: int | None = None, layout: str = "experiments",
              progress: Callable[[str], None] = print) -> list[Episode]:
-    """Runs the policy of ``policy_dir`` on seeds x ratios; appends a records row per episode
-    to ``out`` (skipping those it holds). Returns the episodes run now."""
+    """Runs the policy of ``policy_dir`` on seeds x ratios of ``layout`` (``LAYOUTS``);
+    appends a records row per episode to ``out`` (skipping those it holds). Returns the
+    episodes run now."""
+    if layout not in LAYOUTS:
+        raise env_lib.EnvError(f"layout must be one of {', '.join(LAYOUTS)} (the flat layout "
+                               f"has no stone size), got {layout!r}")
     policy, meta = policy_lib.load_policy(policy_dir, deterministic=True)
     plant_lib.check_kind(plant)
-    label = label or Path(policy_dir).resolve().name
+    label = label or Path(policy_dir).resolve().name + (
+        "" if layout == "experiments" else f"@{layout}")
     # Verification's foot rule whatever the training's (off_top_margin 0: no rim allowance).
     env_config = dataclasses.replace(env_lib.EnvConfig(**meta["env"]), plant=plant,
-                                     layout="experiments", off_top_margin=0.0)
+                                     layout=layout, off_top_margin=0.0)
     env = env_lib.SteppingStones(env_config)
     length = episode_length or int(meta["ppo"]["episode_length"])
     # The policy's fingerprint: its newest checkpoint's files (another after more training).
@@ -135,7 +147,7 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
 
     def inputs(batch):
         padded = batch + [batch[-1]] * (b - len(batch))
-        terrains = [terrain_lib.from_seed(s, r) for r, s in padded]
+        terrains = [terrain_lib.from_seed(s, r, env.terrain_config) for r, s in padded]
         stacked = jax.tree.map(lambda *x: jnp.stack(x), *terrains)
         keys = jnp.stack([jax.random.PRNGKey(s) for _, s in padded])
         # Randomized: each seed its own plant (the same at every ratio); else one, repeated.
@@ -191,6 +203,9 @@ def parser() -> cli.Parser:
     p.add_argument("--ratios", default="0.70,0.65,0.60,0.55,0.50",
                    help="stone size ratios, comma-separated (default %(default)s)")
     p.add_argument("--out", required=True, metavar="CSV", help="records CSV to append to")
+    p.add_argument("--layout", choices=LAYOUTS, default="experiments",
+                   help="the sweep's terrains (default) or the curriculum's with every stone "
+                        "present (rows labelled NAME@everywhere)")
     p.add_argument("--plant", choices=plant_lib.KINDS, default="nominal",
                    help="the simulated robot (default %(default)s)")
     p.add_argument("--gait", choices=("jump", "trot"), default="trot",
@@ -218,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     cli.enable_compilation_cache()
     try:
         episodes = evaluate(args.policy, seeds, ratios, args.out, args.plant, args.gait,
-                            args.label, args.episode_length, args.batch_envs)
+                            args.label, args.episode_length, args.batch_envs, args.layout)
     except (CheckpointError, env_lib.EnvError, terrain_lib.TerrainError) as e:
         p.error(str(e))
     if episodes:
