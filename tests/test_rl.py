@@ -7,6 +7,7 @@ compiled functions are module-scoped fixtures shared by the tests.
 
 import contextlib
 import dataclasses
+import importlib.util
 import io
 import json
 import math
@@ -266,11 +267,8 @@ def test_one_ppo_iteration_checkpoints_and_resumes(run_dir):
     counts = [int(x) for x in jax.tree.leaves(ts.optimizer_state) if np.ndim(x) == 0]
     assert counts and set(counts) == {2 * ppo.num_minibatches * ppo.num_updates_per_batch}
     assert meta["env_steps"] == 80
-    try:
-        import matplotlib  # noqa: F401
+    if importlib.util.find_spec("matplotlib") is not None:     # the figure needs the extra
         assert (out / "learning_curve.png").stat().st_size > 0
-    except ImportError:
-        pass
 
 
 @pytest.mark.slow

@@ -19,8 +19,8 @@ Each episode appends a row in the records schema (``mjxplan/records.py``) so the
 and table can draw the policy as one more method: method ``ppo``, adjust False, alpha = beta =
 0, ``iterations``, ``verification_rollouts`` and ``verification_calls`` 0 (a policy does not
 search), ``contact_error_cm`` and ``plan`` empty, ``plant_success`` 1 or 0, ``kinematics``
-``none``, ``networks`` the policy's label (``--label``, default its directory's name), ``networks_hash``
-the fingerprint of its newest checkpoint's files,
+``none``, ``networks`` the policy's label (``--label``, default its directory's name),
+``networks_hash`` the fingerprint of its newest checkpoint's files,
 ``wall_seconds`` the batch's simulation time divided by its episodes (compilation apart),
 ``gait`` the panel it is compared in (``--gait``, default trot: the paper compares its policy
 with the trot; the policy picks its own gait). A rerun skips the rows already in ``--out``.
@@ -184,7 +184,8 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
 
 def summary(episodes: list[Episode]) -> str:
     """A markdown table: success per ratio."""
-    lines = ["| ratio | stone side cm | episodes | success % | failures % |", "|---|---|---|---|---|"]
+    lines = ["| ratio | stone side cm | episodes | success % | failures % |",
+             "|---|---|---|---|---|"]
     for r in sorted({e.size_ratio for e in episodes}, reverse=True):
         eps = [e for e in episodes if e.size_ratio == r]
         side = 100 * r * terrain_lib.TerrainConfig().base_side
