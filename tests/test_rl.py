@@ -539,6 +539,47 @@ def test_flat_layout_tiles_the_field_whatever_the_ratio():
     assert not bool(terrain_lib.on_stones(t, terrain_lib.stone_under(t, gap), gap)[0])
 
 
+def test_level_layout_opens_gaps_on_the_flat_field():
+    """``level``: the flat layout's stone centres, level, sides ratio x 0.18 m (ratio 1: the
+    flat field itself); with ``ratio_min`` each episode draws its own ratio in the range."""
+    flat_cfg = env_lib.EnvConfig(layout="flat")
+    flat = terrain_lib.make(jax.random.key(3), 1.0, env_lib.terrain_config(flat_cfg))
+    for ratio in (1.0, 0.8):
+        cfg = env_lib.EnvConfig(layout="level", ratio=ratio)
+        c = env_lib.terrain_config(cfg)
+        t = terrain_lib.make(jax.random.key(3), env_lib.terrain_ratio(cfg), c)
+        np.testing.assert_allclose(np.asarray(t.centers), np.asarray(flat.centers), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(t.sides), 0.18 * ratio, rtol=1e-6)
+        seam = t.centers[:1] + jnp.asarray([[c.spacing[0] / 2, 0.0, 0.0]])   # between columns
+        on = bool(terrain_lib.on_stones(t, terrain_lib.stone_under(t, seam), seam)[0])
+        assert on == (ratio == 1.0)
+    env = env_lib.SteppingStones(env_lib.EnvConfig(layout="level", ratio=0.95,
+                                                   ratio_min=0.75))
+    sides = jax.jit(jax.vmap(lambda k: env.sample_episode(k)[0].sides[0]))(
+        jax.random.split(jax.random.key(0), 64))
+    sides = np.asarray(sides) / 0.18
+    assert sides.min() >= 0.75 - 1e-6 and sides.max() <= 0.95 + 1e-6
+    assert sides.std() > 0.03                                   # spread over the range
+    for bad, match in (({"ratio_min": 0.95, "ratio": 0.9}, "above ratio"),
+                       ({"ratio_min": 0.1}, "out of range")):
+        with pytest.raises(env_lib.EnvError, match=match):
+            env_lib.EnvConfig(**bad)
+
+
+def test_stage_recorded_before_a_setting_existed_goes_on():
+    """A stage whose record lacks a newer field (``ratio_min``) had its default: the same
+    setting goes on in that stage, a changed value starts a new one."""
+    setting = {"env": dataclasses.asdict(env_lib.EnvConfig(layout="flat")),
+               "ppo": dataclasses.asdict(policy_lib.PPOConfig())}
+    old = {"from_env_steps": 0, "env": {k: v for k, v in setting["env"].items()
+                                         if k != "ratio_min"}, "ppo": setting["ppo"]}
+    ts, stages = train_lib.begin_stage("ts", "fresh", [old], 40, setting, True)
+    assert ts == "ts" and stages == [old]
+    ranged = {**setting, "env": {**setting["env"], "ratio_min": 0.5}}
+    ts, stages = train_lib.begin_stage("ts", "fresh", [old], 40, ranged)
+    assert len(stages) == 2 and stages[-1]["env"]["ratio_min"] == 0.5
+
+
 @pytest.mark.slow
 def test_brax_ppo_train_accepts_the_env(env, monkeypatch):
     """brax's own ``ppo.train`` runs on the environment (through ``wrap_for_training``).

@@ -20,9 +20,11 @@ verified with:
   parameters are ``EnvConfig.ratio`` (stone size) and ``EnvConfig.layout``: ``flat`` (the
   stones tile the field, level and 0.18 m square whatever the ratio, with one more column
   behind the start: flat ground with the stones' seams, a walking stage before any gap),
-  ``everywhere`` (no stone removed, Zhang et al.'s pre-training) or ``experiments`` (the
-  sweep's layout: 9 stones removed). They are static: a curriculum stage is a training run
-  on the same checkpoint directory with other values (``mjxplan.rl.train``).
+  ``level`` (the flat layout's field, its stones ``ratio`` x 0.18 m: level gaps that grow as
+  the ratio falls, a stage between the two), ``everywhere`` (no stone removed, Zhang et
+  al.'s pre-training) or ``experiments`` (the sweep's layout: 9 stones removed). They are static: a curriculum stage is a training run
+  on the same checkpoint directory with other values (``mjxplan.rl.train``); within a stage,
+  ``ratio_min`` > 0 draws each episode's ratio from U(ratio_min, ratio).
 
 Observations ``[O]`` (``observation_size``; Zhang et al.'s proprioception plus the terrain
 around the robot, here the nearest stones rather than a height scan, since our terrain *is* a
@@ -137,7 +139,7 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax.envs import base as brax_base
 
 #: Terrain layouts of the curriculum (``EnvConfig.layout``).
-LAYOUTS = ("flat", "everywhere", "experiments")
+LAYOUTS = ("flat", "level", "everywhere", "experiments")
 #: Actions per policy step (the leg joints).
 ACTION_SIZE = 12
 #: The causes of a failure, each a ``metrics`` entry ``fail_CAUSE`` (module docstring).
@@ -159,9 +161,17 @@ class EnvConfig:
     """The environment's static settings (the defaults: the first curriculum stage).
 
     Attributes:
-      ratio: stone side / 0.14 m of the episodes' terrains (``terrain.RATIO_RANGE``).
-      layout: flat (stones tiling the field, level, ``ratio`` ignored), everywhere (no stone
-        removed) or experiments (the sweep's 9 removed stones).
+      ratio: stone side / 0.14 m of the episodes' terrains (``terrain.RATIO_RANGE``; on the
+        level layout, / 0.18 m).
+      ratio_min: 0, every episode at ``ratio``; else each episode's ratio is drawn from
+        U(ratio_min, ratio) (``terrain.RATIO_RANGE``, at most ``ratio``): a stage that spans
+        a range of stone sizes, so the observed stone sides vary within it and the
+        normaliser learns their spread (a constant input keeps its floor; ``rl.train.
+        begin_stage``).
+      layout: flat (stones tiling the field, level, ``ratio`` ignored), level (the flat
+        layout's field, stones ``ratio`` x 0.18 m: level gaps of 18 (1 - ratio) cm between
+        columns, and between rows below ratio 0.78), everywhere (no stone removed) or
+        experiments (the sweep's 9 removed stones).
       plant: the episodes' plant: randomized (each episode its own sample), nominal or ideal.
       num_stones_obs: K, the nearest present stones observed.
       control_dt: seconds per action (a multiple of the 2 ms physics step).
@@ -209,6 +219,7 @@ class EnvConfig:
     """
 
     ratio: float = 0.9
+    ratio_min: float = 0.0
     layout: str = "everywhere"
     plant: str = "randomized"
     num_stones_obs: int = 12
@@ -241,10 +252,14 @@ def check(config: EnvConfig) -> EnvConfig:
     try:
         terrain_lib.check_ratio(config.ratio)
         plant_lib.check_kind(config.plant)
+        if config.ratio_min != 0:
+            terrain_lib.check_ratio(config.ratio_min)
     except ValueError as e:
         raise EnvError(str(e)) from None
     if config.layout not in LAYOUTS:
         raise EnvError(f"unknown layout {config.layout!r}; expected one of {', '.join(LAYOUTS)}")
+    if config.ratio_min > config.ratio:
+        raise EnvError(f"ratio_min {config.ratio_min} is above ratio {config.ratio}")
     n = terrain_lib.TerrainConfig().num_stones - terrain_lib.TerrainConfig().removed
     if not 1 <= config.num_stones_obs <= n:
         raise EnvError(f"num_stones_obs must be between 1 and {n}, got {config.num_stones_obs}")
@@ -283,7 +298,7 @@ def terrain_config(config: EnvConfig) -> terrain_lib.TerrainConfig:
     base = terrain_lib.TerrainConfig()
     if config.layout == "experiments":
         return base
-    if config.layout == "flat":
+    if config.layout in ("flat", "level"):
         cols = base.cols + 1
         behind = lambda stones: tuple(i // base.cols * cols + i % base.cols + 1  # noqa: E731
                                       for i in stones)
@@ -294,7 +309,8 @@ def terrain_config(config: EnvConfig) -> terrain_lib.TerrainConfig:
 
 
 def terrain_ratio(config: EnvConfig) -> float:
-    """The generator's ratio for ``config`` (1 for the ``flat`` layout, whose stones tile)."""
+    """The generator's ratio for ``config`` (1 for the ``flat`` layout, whose stones tile;
+    the largest of a ``ratio_min`` range)."""
     return 1.0 if config.layout == "flat" else config.ratio
 
 
@@ -358,10 +374,14 @@ class SteppingStones(brax_base.Env):
         return "mjx"
 
     def sample_episode(self, rng: jax.Array) -> tuple[terrain_lib.Terrain, plant_lib.Plant]:
-        """An episode's terrain (``config.ratio``, ``config.layout``) and plant
-        (``config.plant``) from ``rng``."""
+        """An episode's terrain (``config.ratio`` / ``ratio_min``, ``config.layout``) and
+        plant (``config.plant``) from ``rng``."""
         k_terrain, k_plant = jax.random.split(rng)
-        t = terrain_lib.make(k_terrain, terrain_ratio(self.config), self.terrain_config)
+        ratio = terrain_ratio(self.config)
+        if self.config.ratio_min > 0 and self.config.layout != "flat":
+            ratio = jax.random.uniform(jax.random.fold_in(k_terrain, 1), (),
+                                       minval=self.config.ratio_min, maxval=ratio)
+        t = terrain_lib.make(k_terrain, ratio, self.terrain_config)
         return t, self.plant(k_plant)
 
     def plant(self, key: jax.Array) -> plant_lib.Plant:
@@ -498,7 +518,8 @@ class SteppingStones(brax_base.Env):
 
     def batched_step(self):
         """``jax.jit(jax.vmap(self.step))``, shared by every environment whose step is the
-        same (settings other than ``ratio``, ``layout`` and ``plant``, which only ``reset``
+        same (settings other than ``ratio``, ``ratio_min``, ``layout`` and ``plant``, which
+        only ``reset``
         reads, unless the layout's scene has another stone count): compiled once per process
         for training-time tests and evaluation alike."""
         if self.robot is not robot_lib.load(num_stones=self.terrain_config.num_stones):
@@ -566,7 +587,7 @@ class SteppingStones(brax_base.Env):
 
 
 #: The settings only ``reset`` reads, normalised away in ``batched_step``'s cache key.
-_RESET_ONLY = {"ratio": 1.0, "layout": "everywhere", "plant": "randomized"}
+_RESET_ONLY = {"ratio": 1.0, "ratio_min": 0.0, "layout": "everywhere", "plant": "randomized"}
 
 
 @functools.lru_cache(maxsize=8)

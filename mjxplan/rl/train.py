@@ -326,8 +326,13 @@ def begin_stage(ts, fresh, stages: list[dict], env_steps: int, setting: dict,
     (1.13 M steps) the stone sides and the standing pose's offsets (24 of the 119 inputs)
     had spread 0; on stones everywhere at ratio 1 the policy's raw actions left [-1, 1]
     (``reward_action_bound`` -5 to -12 per action, failures 96-100 %, from the first chunk).
-    Rerunning a stage that has started (a resumed interruption) resets nothing."""
-    if stages and {k: stages[-1][k] for k in ("env", "ppo")} == setting:
+    Rerunning a stage that has started (a resumed interruption) resets nothing; a stage
+    recorded before a setting existed is taken to have had its default."""
+    defaults = {"env": dataclasses.asdict(env_lib.EnvConfig()),
+                "ppo": dataclasses.asdict(PPOConfig())}
+    last = stages and {k: {f: stages[-1][k].get(f, defaults[k].get(f)) for f in v}
+                       for k, v in setting.items()}
+    if last and last == setting:
         return ts, stages
     stage = {"from_env_steps": env_steps, **setting}
     if reset_normalizer and stages:
