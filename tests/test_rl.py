@@ -373,6 +373,21 @@ def test_a_new_stage_may_reset_the_observation_normaliser():
                                      trained.params))
     again, three = train_lib.begin_stage(reset, fresh, two, 80, stones, True)
     assert again is reset and three == two                                # resumed: no reset
+    # "constant": only the input constant so far is re-seated, from the stage's observations
+    new = jnp.stack([jnp.linspace(5, 6, 8)] * 5 + [jnp.linspace(0.14, 0.16, 8)], axis=-1)
+    seated, two = train_lib.begin_stage(trained, fresh, stages, 40, stones, "constant",
+                                        observations=new)
+    assert two[-1]["normalizer_reset"] == "constant" and two[-1]["reseated_inputs"] == 1
+    old, got = trained.normalizer_params, seated.normalizer_params
+    np.testing.assert_array_equal(np.asarray(got.mean[:5]), np.asarray(old.mean[:5]))
+    np.testing.assert_array_equal(np.asarray(got.std[:5]), np.asarray(old.std[:5]))
+    assert float(got.mean[-1]) == pytest.approx(0.15, abs=1e-6)
+    assert float(got.std[-1]) == pytest.approx(float(jnp.std(new[:, -1])), rel=1e-4)
+    # a later update weighs it as the rest: its spread stays that of the data seen since
+    later = policy_lib.running_statistics.update(got, new)
+    assert float(later.std[-1]) == pytest.approx(float(jnp.std(new[:, -1])), rel=1e-2)
+    with pytest.raises(ValueError, match="observations"):
+        train_lib.begin_stage(trained, fresh, stages, 40, stones, "constant")
 
 
 @pytest.mark.parametrize("distribution", policy_lib.POLICY_DISTRIBUTIONS)

@@ -23,7 +23,8 @@ rerun continues up to it and stops at the first chunk boundary at or past it (no
 the newest checkpoint is there already). A **curriculum stage** is a rerun with a larger
 ``--steps`` and other environment settings (``--ratio``, ``--layout``, ``--plant``...): the
 policy, optimizer and normaliser carry over (the observation size and network sizes must
-match; ``--reset-normalizer`` re-estimates the normaliser in the new stage: ``begin_stage``);
+match; ``--reset-normalizer [all|constant]`` re-estimates the normaliser, or its inputs that
+were constant so far, in the new stage: ``begin_stage``);
 ``metrics.json`` lists the stages.
 
 Outputs in ``DIR``: ``checkpoints/`` (Orbax), ``metrics.json`` (rewritten after every chunk:
@@ -226,7 +227,7 @@ class RunResult:
 
 def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
           ppo: PPOConfig = PPOConfig(), progress: Callable[[str], None] = print,
-          plot: bool = True, reset_normalizer: bool = False) -> RunResult:
+          plot: bool = True, reset_normalizer: bool | str = False) -> RunResult:
     """Trains in ``out`` up to ``steps`` environment steps, resuming from its newest
     checkpoint (see the module docstring). ``reset_normalizer``: see ``begin_stage``."""
     out = Path(out)
@@ -253,7 +254,13 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
             raise CheckpointError(f"checkpoint in {out} has other networks or observations")
     setting = {"env": dataclasses.asdict(env_config), "ppo": dataclasses.asdict(ppo)}
     if env_steps < steps:                                           # only when it trains
-        ts, stages = begin_stage(ts, template, stages, env_steps, setting, reset_normalizer)
+        # Fresh episodes, keyed by where the run is (a resumed run does not repeat them).
+        reset_keys = jax.random.split(jax.random.fold_in(
+            jax.random.PRNGKey(ppo.seed + 1), env_steps // ppo.env_steps_per_chunk),
+            ppo.num_envs)
+        state = tr.reset(reset_keys)
+        ts, stages = begin_stage(ts, template, stages, env_steps, setting, reset_normalizer,
+                                 observations=state.obs)
     if env_steps >= steps:
         progress(f"{out}: {env_steps:,} environment steps already (--steps {steps:,}); "
                  f"nothing to do")
@@ -261,11 +268,6 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
         if plot:
             _plot(out, doc, progress)
         return RunResult(env_steps, 0, resumed, 0.0, 0.0, doc)
-    # Fresh episodes, keyed by where the run is (a resumed run does not repeat its episodes).
-    reset_keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(ppo.seed + 1),
-                                                     env_steps // ppo.env_steps_per_chunk),
-                                  ppo.num_envs)
-    state = tr.reset(reset_keys)
     ts = strip_weak_type(ts)
     if "chunk" not in tr.compiled:                  # once per process and setting
         tr.compiled["chunk"] = tr.chunk.lower(ts, state).compile()
@@ -311,7 +313,8 @@ def train(out: str | Path, steps: int, env_config: env_lib.EnvConfig = env_lib.E
 
 
 def begin_stage(ts, fresh, stages: list[dict], env_steps: int, setting: dict,
-                reset_normalizer: bool = False) -> tuple[Any, list[dict]]:
+                reset_normalizer: bool | str = False, observations: jax.Array | None = None
+                ) -> tuple[Any, list[dict]]:
     """The training state and stages to train ``setting`` from: a new stage is appended
     when ``setting`` (``{"env": ..., "ppo": ...}``) differs from the last stage's (the first
     stage of a fresh run included); the same setting goes on in its stage.
@@ -326,6 +329,12 @@ def begin_stage(ts, fresh, stages: list[dict], env_steps: int, setting: dict,
     (1.13 M steps) the stone sides and the standing pose's offsets (24 of the 119 inputs)
     had spread 0; on stones everywhere at ratio 1 the policy's raw actions left [-1, 1]
     (``reward_action_bound`` -5 to -12 per action, failures 96-100 %, from the first chunk).
+    ``reset_normalizer="constant"`` instead re-seats only the inputs whose spread so far is
+    below ``CONSTANT_SPREAD`` from ``observations`` ([N, O], the new stage's first
+    observations; ``reseat_constant_inputs``), and the stage records how many: the other
+    inputs keep their statistics, so the policy sees them as it was trained to. Why: after
+    the full reset (True or "all") the seventh run's policy, which walked 0.68 m per episode
+    on the flat field, walked 0.03 m from the first chunk on stones and never again.
     Rerunning a stage that has started (a resumed interruption) resets nothing; a stage
     recorded before a setting existed is taken to have had its default."""
     defaults = {"env": dataclasses.asdict(env_lib.EnvConfig()),
@@ -335,10 +344,40 @@ def begin_stage(ts, fresh, stages: list[dict], env_steps: int, setting: dict,
     if last and last == setting:
         return ts, stages
     stage = {"from_env_steps": env_steps, **setting}
-    if reset_normalizer and stages:
+    if reset_normalizer == "constant" and stages:
+        if observations is None:
+            raise ValueError("reset_normalizer='constant' needs the stage's observations")
+        norm, n = reseat_constant_inputs(ts.normalizer_params, observations)
+        ts = ts.replace(normalizer_params=norm)
+        stage.update(normalizer_reset="constant", reseated_inputs=n)
+    elif reset_normalizer and stages:
         ts = ts.replace(normalizer_params=fresh.normalizer_params)
         stage["normalizer_reset"] = True
     return ts, [*stages, stage]
+
+
+#: An input whose normaliser spread is below this (the units of the observation) has not
+#: moved through the stages so far (brax's floor is 1e-6): ``reseat_constant_inputs``.
+CONSTANT_SPREAD = 1e-4
+
+
+def reseat_constant_inputs(normalizer, observations: jax.Array) -> tuple[Any, int]:
+    """``normalizer`` (brax ``running_statistics``, Welford) with the inputs whose spread is
+    below ``CONSTANT_SPREAD`` given the mean and spread of ``observations`` [N, O] (their
+    summed variance scaled to the normaliser's count, so later updates weigh them as the
+    rest), and how many were re-seated. Inputs still constant in ``observations`` normalise
+    to 0 with it, as they did."""
+    obs = jnp.reshape(jnp.asarray(observations, jnp.float32), (-1, normalizer.mean.shape[-1]))
+    const = normalizer.std < CONSTANT_SPREAD
+    c = normalizer.count
+    count = (jnp.float32(c.hi) * jnp.float32(2.0 ** 32) + jnp.float32(c.lo)
+             if hasattr(c, "hi") else jnp.float32(c))
+    var = obs.var(0)
+    norm = normalizer.replace(
+        mean=jnp.where(const, obs.mean(0), normalizer.mean),
+        summed_variance=jnp.where(const, var * count, normalizer.summed_variance),
+        std=jnp.where(const, jnp.clip(jnp.sqrt(var), 1e-6, 1e6), normalizer.std))
+    return norm, int(const.sum())
 
 
 def episode_means(stats: dict) -> dict:
@@ -420,10 +459,13 @@ def parser() -> cli.Parser:
                    metavar="S", help="the run directory's total environment steps (all "
                                      "stages); a rerun continues up to it")
     p.add_argument("--no-plot", action="store_true", help="skip learning_curve.png")
-    p.add_argument("--reset-normalizer", action="store_true",
-                   help="a new curriculum stage starts with a fresh observation normaliser, "
-                        "re-estimated from its own data (inputs constant in the last stage "
-                        "would otherwise normalise to the clip)")
+    p.add_argument("--reset-normalizer", nargs="?", const="all", choices=("all", "constant"),
+                   default=False, metavar="all|constant",
+                   help="a new curriculum stage starts with a fresh observation normaliser "
+                        "(all, the default of the bare flag), re-estimated from its own data, "
+                        "or re-seats only the inputs constant so far from its first "
+                        "observations (constant); inputs constant in the last stage would "
+                        "otherwise normalise to the clip")
     cli.add_config_arguments(p.add_argument_group("environment (mjxplan.rl.env.EnvConfig)"),
                              env_lib.EnvConfig)
     cli.add_config_arguments(p.add_argument_group("PPO"), PPOConfig)
