@@ -11,7 +11,8 @@ goal held at three checks, no body contact, no fall, every foot contact on a sto
 ``--layout everywhere`` runs the curriculum's layout with no stone removed instead
 (``env.terrain_config``; same seeds and ratios), to judge a policy on the stones of its
 training stage; its rows' ``networks`` label ends in ``@everywhere`` so that they cannot pass
-for the sweep's. The flat layout has no stone size (its stones tile the field) and is refused.
+for the sweep's; ``--layout level`` likewise (``@level``; the flat field's stones, ratio x
+0.18 m, level). The flat layout has no stone size (its stones tile the field) and is refused.
 Environments run ``--batch-envs`` at a time, one compiled call per action (the last batch
 padded).
 
@@ -54,7 +55,7 @@ METHOD = "ppo"
 KINEMATICS = "none"
 #: Layouts an evaluation runs on (``--layout``): the sweep's, and the curriculum's with every
 #: stone present.
-LAYOUTS = ("experiments", "everywhere")
+LAYOUTS = ("experiments", "everywhere", "level")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,13 +183,13 @@ def evaluate(policy_dir: str | Path, seeds: list[int], ratios: list[float],
     return episodes
 
 
-def summary(episodes: list[Episode]) -> str:
-    """A markdown table: success per ratio."""
+def summary(episodes: list[Episode], layout: str = "experiments") -> str:
+    """A markdown table: success per ratio (stone sides those of ``layout``)."""
     lines = ["| ratio | stone side cm | episodes | success % | failures % |",
              "|---|---|---|---|---|"]
     for r in sorted({e.size_ratio for e in episodes}, reverse=True):
         eps = [e for e in episodes if e.size_ratio == r]
-        side = 100 * r * terrain_lib.TerrainConfig().base_side
+        side = 100 * r * env_lib.terrain_config(env_lib.EnvConfig(layout=layout)).base_side
         lines.append(f"| {r:g} | {side:.1f} | {len(eps)} | "
                      f"{100 * np.mean([e.success for e in eps]):.0f} | "
                      f"{100 * np.mean([e.failure for e in eps]):.0f} |")
@@ -206,7 +207,7 @@ def parser() -> cli.Parser:
     p.add_argument("--out", required=True, metavar="CSV", help="records CSV to append to")
     p.add_argument("--layout", choices=LAYOUTS, default="experiments",
                    help="the sweep's terrains (default) or the curriculum's with every stone "
-                        "present (rows labelled NAME@everywhere)")
+                        "present (everywhere, level; rows labelled NAME@LAYOUT)")
     p.add_argument("--plant", choices=plant_lib.KINDS, default="nominal",
                    help="the simulated robot (default %(default)s)")
     p.add_argument("--gait", choices=("jump", "trot"), default="trot",
@@ -238,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, env_lib.EnvError, terrain_lib.TerrainError) as e:
         p.error(str(e))
     if episodes:
-        print(summary(episodes))
+        print(summary(episodes, args.layout))
         print(f"{len(episodes)} rows appended to {args.out}")
     return 0
 
