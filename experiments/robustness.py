@@ -8,7 +8,9 @@ search CLI's), its plan is verified again on ``--plants`` (64) randomized plants
 (``plant.PlantRanges``, the same plants for every plan, drawn from ``--plant-seed``, none of
 them the ones the search verified on), with the search's own target adjustment and networks,
 on its terrain (``terrain.from_seed``); the fraction of plants it succeeds on is the plan's
-robustness. ``--batch-plans`` plans per call (default: 1 on a CPU, 16 on an accelerator), each
+robustness. ``--shard I/N`` measures only the plans whose ``env_seed`` is I modulo N, so N
+processes (one per core, say) share the work without overlap, into the same file.
+``--batch-plans`` plans per call (default: 1 on a CPU, 16 on an accelerator), each
 on every plant: one batched call of ``batch-plans x plants`` rollouts. Each plan runs its own
 transitions then the settle period (verification's test); a search that verified candidates
 of several lengths in one call (lock step, ``max_candidates`` > 1) ran its shorter ones with
@@ -94,10 +96,22 @@ def _groups(rows: list[dict]) -> dict[tuple[str, str, str], list[dict]]:
     return out
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"I/N"`` as ``(I, N)``, 0 <= I < N; anything else is a ``ValueError``'s one line."""
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise ValueError(f"--shard {text!r}: expected I/N, e.g. 0/2") from None
+    if not 0 <= i < n:
+        raise ValueError(f"--shard {text!r}: I must be in 0 .. N - 1")
+    return i, n
+
+
 def measure(results: str | Path, plants: int = PLANTS, batch_plans: int | None = None,
-            plant_seed: int = PLANT_SEED, progress=print) -> int:
-    """Measures every found plan of ``results`` missing from its robustness file; returns the
-    number measured."""
+            plant_seed: int = PLANT_SEED, progress=print,
+            shard: tuple[int, int] = (0, 1)) -> int:
+    """Measures every found plan of ``results`` missing from its robustness file (those of
+    ``shard`` = (I, N) alone: ``env_seed`` = I mod N); returns the number measured."""
     import jax
     import jax.numpy as jnp
 
@@ -117,7 +131,9 @@ def measure(results: str | Path, plants: int = PLANTS, batch_plans: int | None =
     done = set(read(results))
     todo = [r for r in records.unique(records.read(results))
             if r["success"] == "1" and r["plan"] and r["env_seed"]     # terrain files: none
-            and records.key_of(r) not in done]
+            and records.key_of(r) not in done and int(r["env_seed"]) % shard[1] == shard[0]]
+    if not todo:
+        return 0
     if batch_plans is None:
         batch_plans = 1 if jax.default_backend() == "cpu" else 16
     robot = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
@@ -170,6 +186,8 @@ def parser() -> cli.Parser:
                    help="plans per call (default 1 on a CPU, 16 on an accelerator)")
     p.add_argument("--plant-seed", type=cli.integer("--plant-seed", nonnegative=True),
                    default=PLANT_SEED, help="seed of the plants (default %(default)s)")
+    p.add_argument("--shard", default="0/1", metavar="I/N",
+                   help="measure only the plans with env_seed = I mod N (default: all)")
     return p
 
 
@@ -179,8 +197,10 @@ def main(argv=None) -> int:
         if not Path(args.results).is_file():
             raise ValueError(f"--results {args.results}: no such file")
         records.read(args.results)                      # a file of another schema: one line
+        shard = parse_shard(args.shard)
         cli.enable_compilation_cache()
-        n = measure(args.results, args.plants, args.batch_plans, args.plant_seed)
+        n = measure(args.results, args.plants, args.batch_plans, args.plant_seed,
+                    shard=shard)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

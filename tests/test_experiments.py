@@ -275,3 +275,28 @@ def test_robustness_cli_errors(tmp_path, capsys):
     bad.write_text("a,b\n1,2\n")
     assert robustness.main(["--results", str(bad)]) == 2
     assert "not a records CSV" in capsys.readouterr().err.strip()
+    for shard, why in (("1", "expected I/N"), ("2/2", "I must be in 0 .. N - 1"),
+                       ("a/b", "expected I/N")):
+        path = tmp_path / "ok.csv"
+        records.append(path, records.SearchRecord(0, "jump", 0.5, "kin", False, 0.0, 0.0, False,
+                                                  0, 0, 1, 1.0, 0.0))
+        assert robustness.main(["--results", str(path), "--shard", shard]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error: --shard") and why in err and "\n" not in err
+
+
+def test_robustness_shards_partition_the_plans(tmp_path):
+    """Shards I/N split the found plans by env_seed mod N: together all, none twice; a shard
+    with no plan left measures nothing (no rollout, no compilation)."""
+    from experiments import robustness
+    path = tmp_path / "s.csv"
+    for seed in range(5):
+        records.append(path, records.SearchRecord(seed, "jump", 0.5, "kin", False, 0.0, 0.0,
+                                                  True, 1, 1, 1, 1.0, 0.2, plan=[[0, 1, 2, 3]]))
+    rows = records.read(path)
+    for r in rows:
+        if int(r["env_seed"]) % 2 == 0:                  # shard 0/2 measured already
+            records.append_row(robustness.robustness_path(path), robustness.FIELDS,
+                               [*records.key_of(r), 64, 1, 32, 0.5, "cpu", ""])
+    assert robustness.measure(path, shard=(0, 2), progress=lambda *_: None) == 0
+    assert robustness.parse_shard("1/2") == (1, 2)
