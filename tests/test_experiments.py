@@ -275,19 +275,19 @@ def test_robustness_cli_errors(tmp_path, capsys):
     bad.write_text("a,b\n1,2\n")
     assert robustness.main(["--results", str(bad)]) == 2
     assert "not a records CSV" in capsys.readouterr().err.strip()
+    path = tmp_path / "ok.csv"
+    records.append(path, records.SearchRecord(0, "jump", 0.5, "kin", False, 0.0, 0.0, False,
+                                              0, 0, 1, 1.0, 0.0))
     for shard, why in (("1", "expected I/N"), ("2/2", "I must be in 0 .. N - 1"),
                        ("a/b", "expected I/N")):
-        path = tmp_path / "ok.csv"
-        records.append(path, records.SearchRecord(0, "jump", 0.5, "kin", False, 0.0, 0.0, False,
-                                                  0, 0, 1, 1.0, 0.0))
         assert robustness.main(["--results", str(path), "--shard", shard]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("error: --shard") and why in err and "\n" not in err
 
 
 def test_robustness_shards_partition_the_plans(tmp_path):
-    """Shards I/N split the found plans by env_seed mod N: together all, none twice; a shard
-    with no plan left measures nothing (no rollout, no compilation)."""
+    """Shard I/N takes the found plans with env_seed = I mod N: with shard 0/2's plans (even
+    seeds) measured, it has nothing left and measures nothing (no rollout, no compilation)."""
     from experiments import robustness
     path = tmp_path / "s.csv"
     for seed in range(5):
