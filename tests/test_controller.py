@@ -253,13 +253,22 @@ IDEAL_RUN = Path(__file__).parent / "data" / "ideal_jump_trajectory.npz"
 
 
 def test_ideal_plant_reproduces_the_stored_trajectory(mixed_batch):
-    """The feasible plan's base and feet, cycle by cycle, within 1e-4 m of the run stored
+    """The feasible plan's base and feet, cycle by cycle, close to the run stored
     (``tests/data/ideal_jump_trajectory.npz``) before the plant became separate from the
     controller's model: the ideal plant is today's robot (with the controller's base filter
-    off, as for exact sensors, and the flight swing of that run)."""
+    off, as for exact sensors, and the flight swing of that run).
+
+    Tolerances, from the float32 noise of this closed loop, measured on a 2-core CPU (jax
+    0.10.2): the same plan run alone, twice in a batch, or beside the three impossible plans
+    (compiled for other batch sizes) moves the base by 0.9-1.1e-4 m and the feet by at most
+    1.6e-5 m from each other; a 1e-6 m shift of the plan moves the base by 1.2e-4 m. Hence 1 mm
+    for the base and 0.1 mm for the feet. Real changes exceed them: the base filter on moves
+    the base by 9.5 mm (feet 0.25 mm), the flight-swing guards on move the feet by 3.1 mm."""
     plans, tr = mixed_batch
     ref = np.load(IDEAL_RUN, allow_pickle=False)
     np.testing.assert_allclose(np.asarray(plans[0]), ref["plan"], atol=1e-6)
-    for name, got in (("base_before", tr.state_before.pos[0]), ("base_after", tr.state_after.pos[0]),
-                      ("feet_before", tr.feet_before[0]), ("achieved", tr.achieved[0])):
-        np.testing.assert_allclose(np.asarray(got), ref[name], atol=1e-4, err_msg=name)
+    for name, got, atol in (("base_before", tr.state_before.pos[0], 1e-3),
+                            ("base_after", tr.state_after.pos[0], 1e-3),
+                            ("feet_before", tr.feet_before[0], 1e-4),
+                            ("achieved", tr.achieved[0], 1e-4)):
+        np.testing.assert_allclose(np.asarray(got), ref[name], atol=atol, err_msg=name)
