@@ -8,8 +8,10 @@ search CLI's), its plan is verified again on ``--plants`` (64) randomized plants
 (``plant.PlantRanges``, the same plants for every plan, drawn from ``--plant-seed``, none of
 them the ones the search verified on), with the search's own target adjustment and networks,
 on its terrain (``terrain.from_seed``); the fraction of plants it succeeds on is the plan's
-robustness. ``--shard I/N`` measures only the plans whose ``env_seed`` is I modulo N, so N
-processes (one per core, say) share the work without overlap, into the same file.
+robustness. Several processes (one per core, say, or one per GPU) share the work without
+overlap, into the same file, with the project's multi-process flags (``--coordinator``,
+``--num-processes``, ``--process-id`` or ``--distributed auto``; ``mjxplan.distributed``):
+process i of N measures the i-th, i + N-th, ... found plan (``distributed.share``).
 ``--batch-plans`` plans per call (default: 1 on a CPU, 16 on an accelerator), each
 on every plant: one batched call of ``batch-plans x plants`` rollouts. Each plan runs its own
 transitions then the settle period (verification's test); a search that verified candidates
@@ -35,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from mjxplan import cli
+from mjxplan import distributed
 from mjxplan import records
 
 #: The robustness file's fields after the search's key fields.
@@ -96,22 +99,11 @@ def _groups(rows: list[dict]) -> dict[tuple[str, str, str], list[dict]]:
     return out
 
 
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"I/N"`` as ``(I, N)``, 0 <= I < N; anything else is a ``ValueError``'s one line."""
-    try:
-        i, n = (int(x) for x in text.split("/"))
-    except ValueError:
-        raise ValueError(f"--shard {text!r}: expected I/N, e.g. 0/2") from None
-    if not 0 <= i < n:
-        raise ValueError(f"--shard {text!r}: I must be in 0 .. N - 1")
-    return i, n
-
-
 def measure(results: str | Path, plants: int = PLANTS, batch_plans: int | None = None,
-            plant_seed: int = PLANT_SEED, progress=print,
-            shard: tuple[int, int] = (0, 1)) -> int:
-    """Measures every found plan of ``results`` missing from its robustness file (those of
-    ``shard`` = (I, N) alone: ``env_seed`` = I mod N); returns the number measured."""
+            plant_seed: int = PLANT_SEED, progress=print) -> int:
+    """Measures every found plan of ``results`` missing from its robustness file (this
+    process's share of them, ``distributed.share``, with several processes); returns the
+    number this process measured."""
     import jax
     import jax.numpy as jnp
 
@@ -128,10 +120,11 @@ def measure(results: str | Path, plants: int = PLANTS, batch_plans: int | None =
         k, seed = sorted(other)[0]
         raise ValueError(f"{out} was measured on {k} plants from seed {seed}; measure these "
                          f"with --plants {k} --plant-seed {seed}, or into another file")
+    found = [r for r in records.unique(records.read(results))
+             if r["success"] == "1" and r["plan"] and r["env_seed"]]   # terrain files: none
     done = set(read(results))
-    todo = [r for r in records.unique(records.read(results))
-            if r["success"] == "1" and r["plan"] and r["env_seed"]     # terrain files: none
-            and records.key_of(r) not in done and int(r["env_seed"]) % shard[1] == shard[0]]
+    # share the whole list, then drop what is done: each plan goes to one process alone
+    todo = [r for r in distributed.share(found) if records.key_of(r) not in done]
     if not todo:
         return 0
     if batch_plans is None:
@@ -186,25 +179,29 @@ def parser() -> cli.Parser:
                    help="plans per call (default 1 on a CPU, 16 on an accelerator)")
     p.add_argument("--plant-seed", type=cli.integer("--plant-seed", nonnegative=True),
                    default=PLANT_SEED, help="seed of the plants (default %(default)s)")
-    p.add_argument("--shard", default="0/1", metavar="I/N",
-                   help="measure only the plans with env_seed = I mod N (default: all)")
+    cli.add_distributed_arguments(p)
     return p
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    cli.start_distributed(p, args)              # before any JAX computation
+    say = print if distributed.is_main() else (lambda *_: None)
     try:
         if not Path(args.results).is_file():
             raise ValueError(f"--results {args.results}: no such file")
         records.read(args.results)                      # a file of another schema: one line
-        shard = parse_shard(args.shard)
         cli.enable_compilation_cache()
         n = measure(args.results, args.plants, args.batch_plans, args.plant_seed,
-                    shard=shard)
+                    progress=lambda line: print(f"[process {distributed.process_index()}] "
+                                                f"{line}" if distributed.process_count() > 1
+                                                else line))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"{n} plans measured; robustness in {robustness_path(args.results)}")
+    n = int(distributed.allgather(np.array([n])).sum())        # every process is done
+    say(f"{n} plans measured; robustness in {robustness_path(args.results)}")
     return 0
 
 

@@ -282,8 +282,14 @@ def load(path: str | Path, kind: str | None = None) -> TrainedModel:
               "x_std": np.zeros(dataset.FEATURE_DIM, np.float32),
               "y_mean": np.zeros(n_out, np.float32), "y_std": np.zeros(n_out, np.float32)}
     target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.float32), target)
+    # a read that involves this process alone: with several processes (jax.distributed),
+    # orbax's default syncs them all, and one loading while the others do not waited for
+    # them, then failed (gloo's 30 s GetKeyValue timeout; measured, orbax 0.12.13)
+    alone = ocp.options.MultiprocessingOptions(primary_host=jax.process_index(),
+                                               active_processes={jax.process_index()})
     try:
-        with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as ckpt:
+        with ocp.Checkpointer(ocp.CompositeCheckpointHandler(),
+                              multiprocessing_options=alone) as ckpt:
             tree = ckpt.restore(path, args=ocp.args.Composite(
                 arrays=ocp.args.StandardRestore(target)))["arrays"]
     except Exception as e:                                          # noqa: BLE001 (orbax errors vary)

@@ -389,3 +389,35 @@ def test_sigterm_still_stops_a_joined_process():
         for p in procs:
             p.kill()
             p.wait()
+
+
+_LOAD_ALONE = """
+import sys, time
+from mjxplan import distributed, networks
+distributed.initialize(distributed.Setup(sys.argv[1], 2, int(sys.argv[2]), timeout=60))
+if distributed.process_index() == 1:
+    networks.load_default("trot", "predictor")
+    print("loaded", flush=True)
+else:
+    time.sleep(45)
+distributed.barrier("test: the load is done")
+print("done", flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_one_process_loads_a_checkpoint_while_the_other_does_not():
+    """``networks.load`` involves its own process alone: process 1 loads a network while
+    process 0 sleeps 45 s (orbax's default read syncs every process, and failed after gloo's
+    30 s timeout when one process loaded alone: ``experiments.robustness``, two processes)."""
+    addr = f"localhost:{_free_port()}"
+    procs = [subprocess.Popen([sys.executable, "-c", _LOAD_ALONE, addr, str(i)], cwd=ROOT,
+                              env=_env(1), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for i in (0, 1)]
+    try:
+        outs = [p.communicate(timeout=180) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outs]
+    assert outs[1][0].split() == ["loaded", "done"] and outs[0][0].split() == ["done"]

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from experiments import heuristics, stone_size_sweep, sweep
-from mjxplan import networks, records
+from mjxplan import distributed, networks, records
 
 
 def _rows(path, cell, outcomes, plant=None, networks_hash=None):
@@ -278,25 +278,26 @@ def test_robustness_cli_errors(tmp_path, capsys):
     path = tmp_path / "ok.csv"
     records.append(path, records.SearchRecord(0, "jump", 0.5, "kin", False, 0.0, 0.0, False,
                                               0, 0, 1, 1.0, 0.0))
-    for shard, why in (("1", "expected I/N"), ("2/2", "I must be in 0 .. N - 1"),
-                       ("a/b", "expected I/N")):
-        assert robustness.main(["--results", str(path), "--shard", shard]) == 2
-        err = capsys.readouterr().err.strip()
-        assert err.startswith("error: --shard") and why in err and "\n" not in err
+    with pytest.raises(SystemExit) as exit_:
+        robustness.main(["--results", str(path), "--num-processes", "2"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--coordinator" in err, err
 
 
-def test_robustness_shards_partition_the_plans(tmp_path):
-    """Shard I/N takes the found plans with env_seed = I mod N: with shard 0/2's plans (even
-    seeds) measured, it has nothing left and measures nothing (no rollout, no compilation)."""
+def test_robustness_processes_share_the_plans(tmp_path, monkeypatch):
+    """Process i of N takes the i-th, i + N-th, ... found plan of the whole list, whatever is
+    done already: process 0 of 2, whose plans (seeds 0, 2, 4) are measured, has nothing left
+    and measures nothing (no rollout, no compilation), though seeds 1 and 3 are not done."""
     from experiments import robustness
     path = tmp_path / "s.csv"
     for seed in range(5):
         records.append(path, records.SearchRecord(seed, "jump", 0.5, "kin", False, 0.0, 0.0,
                                                   True, 1, 1, 1, 1.0, 0.2, plan=[[0, 1, 2, 3]]))
-    rows = records.read(path)
-    for r in rows:
-        if int(r["env_seed"]) % 2 == 0:                  # shard 0/2 measured already
+    for r in records.read(path):
+        if int(r["env_seed"]) % 2 == 0:
             records.append_row(robustness.robustness_path(path), robustness.FIELDS,
                                [*records.key_of(r), 64, 1, 32, 0.5, "cpu", ""])
-    assert robustness.measure(path, shard=(0, 2), progress=lambda *_: None) == 0
-    assert robustness.parse_shard("1/2") == (1, 2)
+    monkeypatch.setattr(distributed, "process_index", lambda: 0)
+    monkeypatch.setattr(distributed, "process_count", lambda: 2)
+    assert robustness.measure(path, progress=lambda *_: None) == 0
