@@ -71,6 +71,31 @@ def _order(method: str) -> int:
     return list(sweep.METHODS).index(method) if method in sweep.METHODS else len(sweep.METHODS)
 
 
+def robustness_table(by_cell: dict[tuple, list[dict]], measured: dict[tuple[str, ...], float],
+                     side: dict[str, float]) -> str:
+    """Plan robustness as a gait x method by stone side table (markdown): each cell's mean
+    robustness in %, with (measured / found) plans where not every found plan is measured.
+    ``by_cell``: the rows by ``sweep.row_key`` (those of alpha = beta = 0 are the table's);
+    ``measured``: ``robustness.read``'s; ``side``: the stone side (cm) of each size ratio."""
+    by_cell = {k: v for k, v in by_cell.items() if k[3:] == ("0", "0")}
+    ratios = sorted({k[1] for k in by_cell}, key=lambda r: side[r])
+    head = ("| gait | method | " + " | ".join(f"{side[r]:.1f}" for r in ratios) + " cm |\n"
+            + "|---|---|" + "---|" * len(ratios))
+    lines = []
+    for g, m in sorted({(k[0], k[2]) for k in by_cell}, key=lambda gm: (gm[0], _order(gm[1]))):
+        cells = []
+        for r in ratios:
+            rows = [x for k, v in by_cell.items() if k[:3] == (g, r, m) for x in v]
+            found = sum(x["success"] == "1" for x in rows)
+            n = sum(x["success"] == "1" and records.key_of(x) in measured for x in rows)
+            rob = 100 * robustness.mean_robustness(rows, measured)
+            cells.append(sweep.number(rob, ".0f") + (f" ({n}/{found})" if n < found else ""))
+        lines.append(f"| {g} | {m} | " + " | ".join(cells) + " % |")
+    return ("Plan robustness by stone side (mean % of the plants a found plan succeeds on; in "
+            "brackets: plans measured / found, where not all):\n\n" + head + "\n"
+            + "\n".join(lines))
+
+
 def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None = None,
            experiment: sweep.ExperimentSetting = sweep.SETTINGS["ideal"]) -> str:
     """Writes the figure and the markdown table; returns the table. ``policy_csv``: a
@@ -121,6 +146,8 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
             f"(python -m experiments.robustness --results {csv_path}; measured on "
             f"{', '.join(robustness.measured_on(csv_path)) or 'none so far'}; - where not "
             f"measured).\n")
+    if measured:
+        text += "\n" + robustness_table(by_cell, measured, side) + "\n"
     if policy:
         text += (f"\nPolicy rows ({POLICY_METHOD}): {policy_csv}, "
                  f"{', '.join(sorted({r['networks'] for r in policy}))}, "

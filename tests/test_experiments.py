@@ -301,3 +301,23 @@ def test_robustness_processes_share_the_plans(tmp_path, monkeypatch):
     monkeypatch.setattr(distributed, "process_index", lambda: 0)
     monkeypatch.setattr(distributed, "process_count", lambda: 2)
     assert robustness.measure(path, progress=lambda *_: None) == 0
+
+
+def test_robustness_table_pivots_cells_and_counts_the_unmeasured():
+    """One row per gait and method, one column per stone side (smallest first): the mean
+    robustness of the measured found plans, with (measured / found) where some are missing."""
+    def row(seed, ratio, method, success):
+        return {"env_seed": str(seed), "gait": "jump", "size_ratio": ratio, "method": method,
+                "adjust": "False", "alpha": "0", "beta": "0", "success": success,
+                **{f: "" for f in records.KEY_FIELDS[7:]}}
+    rows = [row(0, "0.5", "kin", "1"), row(1, "0.5", "kin", "1"), row(2, "0.5", "kin", "0"),
+            row(0, "0.3", "kin", "1"), row(0, "0.3", "dyn", "1")]
+    by_cell = {}
+    for r in rows:
+        by_cell.setdefault(sweep.row_key(r), []).append(r)
+    key = records.key_of
+    measured = {key(rows[0]): 0.25, key(rows[3]): 0.5, key(rows[4]): 1.0}
+    text = stone_size_sweep.robustness_table(by_cell, measured, {"0.5": 7.0, "0.3": 4.2})
+    lines = text.splitlines()
+    assert lines[2] == "| gait | method | 4.2 | 7.0 cm |"
+    assert lines[4:] == ["| jump | kin | 50 | 25 (1/2) % |", "| jump | dyn | 100 | - % |"]
