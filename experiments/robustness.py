@@ -188,15 +188,15 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     cli.start_distributed(p, args)              # before any JAX computation
     say = print if distributed.is_main() else (lambda *_: None)
+    # progress from every process, each line with its process (the shares end apart)
+    progress = print if distributed.process_count() == 1 else (
+        lambda line: print(f"[process {distributed.process_index()}] {line}"))
     try:
         if not Path(args.results).is_file():
             raise ValueError(f"--results {args.results}: no such file")
         records.read(args.results)                      # a file of another schema: one line
         cli.enable_compilation_cache()
-        n = measure(args.results, args.plants, args.batch_plans, args.plant_seed,
-                    progress=lambda line: print(f"[process {distributed.process_index()}] "
-                                                f"{line}" if distributed.process_count() > 1
-                                                else line))
+        n = measure(args.results, args.plants, args.batch_plans, args.plant_seed, progress)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -77,15 +77,15 @@ def robustness_table(by_cell: dict[tuple, list[dict]], measured: dict[tuple[str,
     robustness in %, with (measured / found) plans where not every found plan is measured.
     ``by_cell``: the rows by ``sweep.row_key`` (those of alpha = beta = 0 are the table's);
     ``measured``: ``robustness.read``'s; ``side``: the stone side (cm) of each size ratio."""
-    by_cell = {k: v for k, v in by_cell.items() if k[3:] == ("0", "0")}
-    ratios = sorted({k[1] for k in by_cell}, key=lambda r: side[r])
+    keys = [k for k in by_cell if k[3:] == ("0", "0")]
+    ratios = sorted({k[1] for k in keys}, key=lambda r: side[r])
     head = ("| gait | method | " + " | ".join(f"{side[r]:.1f}" for r in ratios) + " cm |\n"
             + "|---|---|" + "---|" * len(ratios))
     lines = []
-    for g, m in sorted({(k[0], k[2]) for k in by_cell}, key=lambda gm: (gm[0], _order(gm[1]))):
+    for g, m in sorted({(k[0], k[2]) for k in keys}, key=lambda gm: (gm[0], _order(gm[1]))):
         cells = []
         for r in ratios:
-            rows = [x for k, v in by_cell.items() if k[:3] == (g, r, m) for x in v]
+            rows = by_cell.get((g, r, m, "0", "0"), [])
             found = sum(x["success"] == "1" for x in rows)
             n = sum(x["success"] == "1" and records.key_of(x) in measured for x in rows)
             rob = 100 * robustness.mean_robustness(rows, measured)
