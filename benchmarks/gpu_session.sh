@@ -54,6 +54,7 @@
 #           trained on their union (results.tar.gz: npck/GAIT) and on the level field (npck_level/GAIT)
 #   install_robust  robust_data's networks copied over assets/checkpoints/GAIT (on the device's
 #           copy), so that robust_search after it in the same call searches with them
+#           (INSTALL_NETS: which, default "classifier predictor")
 #   rl      issue 24's PPO training until the deadline (RL_STEPS, RL_RATIO, RL_LAYOUT, RL_ARGS),
 #           resumed from RL_FROM (a run directory carried in; default none: fresh) (results.tar.gz:
 #           ppo$RL_TAG/)
@@ -265,9 +266,13 @@ install_robust)
   # place TRAIN_OUT NETWORK DEST METRICS_NAME: a finished train --out (its metrics.json
   # written) copied into the checkpoint directory DEST
   place() { [ -f $1/metrics.json ] || return 0; rm -rf $3/$2; cp -r $1/$2 $3/; cp $1/metrics.json $3/$4; }
+  # INSTALL_NETS: which of them (default "classifier predictor"; "classifier" keeps the shipped
+  # predictors, say the jump's nominal-plant one)
   for g in ${GAITS:-jump trot}; do
-    place $R/rck/$g classifier assets/checkpoints/$g metrics.json
-    place $R/rpck/$g predictor assets/checkpoints/$g predictor_metrics.json
+    case " ${INSTALL_NETS:-classifier predictor} " in *" classifier "*)
+      place $R/rck/$g classifier assets/checkpoints/$g metrics.json ;; esac
+    case " ${INSTALL_NETS:-classifier predictor} " in *" predictor "*)
+      place $R/rpck/$g predictor assets/checkpoints/$g predictor_metrics.json ;; esac
   done
   ls -la assets/checkpoints/* | tee $R/installed.txt ;;
 robust_search)
