@@ -18,6 +18,7 @@ import pytest
 from mjxplan import collect
 from mjxplan import dataset
 from mjxplan import networks
+from mjxplan import robot as robot_lib
 from mjxplan import train
 from mjxplan.robot import RobotState
 
@@ -288,6 +289,14 @@ def test_network_sets_by_name_or_directory(trained, tmp_path):
                 "gait"] == gait
     assert (networks.default_checkpoint("jump", "classifier", "ideal")
             != networks.default_checkpoint("jump", "classifier"))
+    # the sets shipped as directories (--networks assets/checkpoints/SET/GAIT): every network
+    # of each is readable and was trained on its folder's gait
+    kept = sorted((robot_lib.assets_dir() / "checkpoints").glob("randomized-*/*"))
+    assert kept
+    for d in kept:
+        for kind in networks.KINDS:
+            assert networks.read_meta(networks.default_checkpoint(d.name, kind, str(d)))[
+                "gait"] == d.name
 
 
 def test_roc_auc():
