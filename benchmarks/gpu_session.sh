@@ -45,8 +45,9 @@
 #   search_more  seeds 0-49 of the other variants of issue 7
 #   robust_data  issue 20's networks, per gait of GAITS (default jump trot): the paper-sized
 #           flat-ground set and a level-field set (--height 0), both on randomized plants (each
-#           environment its own sample), the classifier trained on the first, the predictor on
-#           their union (jump) or the level field alone (trot), as shipped before; RD_PPLANT: the
+#           environment its own sample), the classifier trained on the first (jump) or the
+#           level field (trot), the predictor on their union (jump) or the level field alone
+#           (trot), as shipped before (run 2026-12-25, H100, about 8 minutes); RD_PPLANT: the
 #           level-field set's plant (default randomized; nominal: a predictor of the plant verified on)
 #           (results.tar.gz: rck/GAIT/...); the gaits run side by side
 #   nominal_predictor  issue 20 item 4: predictors from nominal-plant data (per gait of NP_GAITS,
@@ -237,8 +238,11 @@ robust_data)
       > $R/rpcollect_$g.txt 2>&1
     pack
     # as the shipped randomized classifiers: 15 epochs (later ones overfit the plant-noisy
-    # labels), operating point 0.57 (success probability 0.8)
-    timeout $(left) python3 -m mjxplan.train --data /tmp/rdata/$g --out $R/rck/$g \
+    # labels), operating point 0.57 (success probability 0.8); the jump's on the flat-ground
+    # set, the trot's on the level field (measured 2026-12-25: on the flat set's 10.8 %
+    # successes the trot's had recall 0.011 at 0.57, AUC 0.845 on the level rows)
+    if [ $g = jump ]; then cdata=/tmp/rdata/$g; else cdata=/tmp/rpdata/$g; fi
+    timeout $(left) python3 -m mjxplan.train --data $cdata --out $R/rck/$g \
       --networks classifier --epochs 15 --threshold 0.57 > $R/rtrain_$g.txt 2>$R/rtrain_log_$g.txt
     if [ $g = jump ]; then pdata="/tmp/rdata/$g /tmp/rpdata/$g"; else pdata=/tmp/rpdata/$g; fi
     timeout $(left) python3 -m mjxplan.train --data $pdata --out $R/rpck/$g \
