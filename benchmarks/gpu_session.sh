@@ -241,10 +241,10 @@ robust_data)
     # labels), operating point 0.57 (success probability 0.8); the jump's on the flat-ground
     # set, the trot's on the level field (measured 2026-12-25: on the flat set's 10.8 %
     # successes the trot's had recall 0.011 at 0.57, AUC 0.845 on the level rows)
-    if [ $g = jump ]; then cdata=/tmp/rdata/$g; else cdata=/tmp/rpdata/$g; fi
+    if [ $g = jump ]; then cdata=/tmp/rdata/$g; pdata="/tmp/rdata/$g /tmp/rpdata/$g"
+    else cdata=/tmp/rpdata/$g; pdata=/tmp/rpdata/$g; fi
     timeout $(left) python3 -m mjxplan.train --data $cdata --out $R/rck/$g \
       --networks classifier --epochs 15 --threshold 0.57 > $R/rtrain_$g.txt 2>$R/rtrain_log_$g.txt
-    if [ $g = jump ]; then pdata="/tmp/rdata/$g /tmp/rpdata/$g"; else pdata=/tmp/rpdata/$g; fi
     timeout $(left) python3 -m mjxplan.train --data $pdata --out $R/rpck/$g \
       --networks predictor > $R/rptrain_$g.txt 2>$R/rptrain_log_$g.txt
     pack
@@ -272,11 +272,10 @@ install_robust)
   place() { [ -f $1/metrics.json ] || return 0; rm -rf $3/$2; cp -r $1/$2 $3/; cp $1/metrics.json $3/$4; }
   # INSTALL_NETS: which of them (default "classifier predictor"; "classifier" keeps the shipped
   # predictors, say the jump's nominal-plant one)
+  nets=" ${INSTALL_NETS:-classifier predictor} "
   for g in ${GAITS:-jump trot}; do
-    case " ${INSTALL_NETS:-classifier predictor} " in *" classifier "*)
-      place $R/rck/$g classifier assets/checkpoints/$g metrics.json ;; esac
-    case " ${INSTALL_NETS:-classifier predictor} " in *" predictor "*)
-      place $R/rpck/$g predictor assets/checkpoints/$g predictor_metrics.json ;; esac
+    [[ $nets == *" classifier "* ]] && place $R/rck/$g classifier assets/checkpoints/$g metrics.json
+    [[ $nets == *" predictor "* ]] && place $R/rpck/$g predictor assets/checkpoints/$g predictor_metrics.json
   done
   ls -la assets/checkpoints/* | tee $R/installed.txt ;;
 robust_search)
