@@ -17,8 +17,10 @@ BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
 
 
 def machine() -> str:
-    """The machine measured (``records.machine``)."""
-    return records.machine()
+    """The machine measured (``records.machine``), with the ``XLA_FLAGS`` it ran under when
+    any are set (they change what a GPU measures)."""
+    flags = os.environ.get("XLA_FLAGS", "").strip()
+    return records.machine() + (f" · XLA_FLAGS={flags}" if flags else "")
 
 
 def commit() -> str:

@@ -9,6 +9,11 @@
 #   throughput  controller throughput (jump, batch 16384)
 #   verify  batched verification cost (VERIFY_SIZES plans per call, default "1 64", on the plant
 #           kinds VERIFY_PLANTS, default ideal, e.g. ideal,nominal)
+#   xla_probe  per-call latency under each XLA flag set of XLA_PROBE ("|"-separated, "default"
+#           for none): physics alone on stones (batch 16, PROBE_STEPS steps, default 1 900: a
+#           4-transition jump plan with its settle period) and verification calls of
+#           PROBE_SIZES plans (default "16 1600": one candidate on 16 plants, 100 of them),
+#           randomized plants (each BENCHMARKS.md row names its XLA_FLAGS)
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
 #           deadline, resumed from the committed CSVs in experiments/results/gpu
 #           (results.tar.gz: exp/); EXP_ARGS adds options (say --max-rollouts 32)
@@ -139,6 +144,16 @@ throughput)
 verify)
   timeout ${VERIFY_S:-150} python3 -m benchmarks.terrain --sections verify \
     --verify-sizes ${VERIFY_SIZES:-1 64} --verify-plants ${VERIFY_PLANTS:-ideal} > $R/verify.txt 2>&1; pack ;;
+xla_probe)
+  IFS='|' read -ra sets <<< "${XLA_PROBE:-default|--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL}"
+  i=0
+  for f in "${sets[@]}"; do
+    [ "$f" = default ] && f=""
+    XLA_FLAGS="$f" timeout $(left) python3 -m benchmarks.terrain --sections physics,verify \
+      --batches 16 --steps ${PROBE_STEPS:-1900} --verify-sizes ${PROBE_SIZES:-16 1600} \
+      --verify-plants randomized > $R/xla_probe_$i.txt 2>&1
+    i=$((i + 1)); pack
+  done ;;
 sweep)
   timeout $(left) python3 -m experiments.stone_size_sweep --out $R/exp $EXP_ARGS > $R/sweep.txt 2>&1
   pack ;;
