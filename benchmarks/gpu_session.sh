@@ -9,11 +9,19 @@
 #   throughput  controller throughput (jump, batch 16384)
 #   verify  batched verification cost (VERIFY_SIZES plans per call, default "1 64", on the plant
 #           kinds VERIFY_PLANTS, default ideal, e.g. ideal,nominal)
-#   xla_probe  per-call latency under each XLA flag set of XLA_PROBE ("|"-separated, "default"
-#           for none): physics alone on stones (batch 16, PROBE_STEPS steps, default 1 900: a
-#           4-transition jump plan with its settle period) and verification calls of
-#           PROBE_SIZES plans (default "16 1600": one candidate on 16 plants, 100 of them),
-#           randomized plants (each BENCHMARKS.md row names its XLA_FLAGS)
+#   xla_probe  per-call latency under each setting of XLA_PROBE ("|"-separated UNROLL:FLAGS: the
+#           MPC's unroll, benchmarks.terrain --mpc-unroll, and the XLA flags, "default" for
+#           none): physics alone on stones (batch 16, PROBE_STEPS steps, default 1 900: a
+#           4-transition jump plan with its settle period; with unroll 1 only) and verification
+#           calls of PROBE_SIZES plans (default "16 1600": one candidate on 16 plants, 100 of
+#           them), randomized plants (each BENCHMARKS.md row names its XLA_FLAGS)
+#   cpu_search  search CLI runs on the machine's CPU cores beside the GPU phases after it: each
+#           line of CS_JOBS (a file) is "TAG SEEDS OPTIONS...", run as python -m mjxplan.search
+#           --env-seed SEEDS OPTIONS --out $R/cs/TAG (JAX_PLATFORMS=cpu, nice 10, one core each,
+#           cores CS_FREE_CORES.. (default 2: the GPU process keeps cores 0 and 1)); an earlier
+#           call's unpacked results.tar.gz given as CS_RESUME has its cs/ copied in first
+#           (finished seeds are skipped). The phase does not wait; cpu_wait (last) does
+#   cpu_wait  waits for cpu_search's runs until the deadline, packing every 30 s
 #   sweep / heuristics  experiments.stone_size_sweep / experiments.heuristics until the
 #           deadline, resumed from the committed CSVs in experiments/results/gpu
 #           (results.tar.gz: exp/); EXP_ARGS adds options (say --max-rollouts 32)
@@ -108,6 +116,7 @@ predictor_sets() {
     --plan-length 8 --seed 5 --height 0 --no-progress --out $ld "$@" > $R/${log}pcollect_$g.txt 2>&1
 }
 nvidia-smi -L | tee $R/gpu.txt
+GPU_PIN=()   # cpu_search sets it: the GPU phases after it keep the cores it leaves free
 for phase in "$@"; do
 case "$phase" in
 data)
@@ -145,15 +154,30 @@ verify)
   timeout ${VERIFY_S:-150} python3 -m benchmarks.terrain --sections verify \
     --verify-sizes ${VERIFY_SIZES:-1 64} --verify-plants ${VERIFY_PLANTS:-ideal} > $R/verify.txt 2>&1; pack ;;
 xla_probe)
-  IFS='|' read -ra sets <<< "${XLA_PROBE:-default|--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL}"
+  IFS='|' read -ra sets <<< "${XLA_PROBE:-1:default|1:--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL}"
+  nvidia-smi --query-gpu=name,driver_version --format=csv > $R/driver.txt 2>&1
   i=0
-  for f in "${sets[@]}"; do
-    [ "$f" = default ] && f=""
-    XLA_FLAGS="$f" timeout $(left) python3 -m benchmarks.terrain --sections physics,verify \
+  for s in "${sets[@]}"; do
+    u=${s%%:*}; f=${s#*:}; [ "$f" = default ] && f=""
+    # physics alone once per flag set, with unroll 1 (the unroll is the MPC's)
+    sec=verify; [ "$u" = 1 ] && sec=physics,verify
+    XLA_FLAGS="$f" timeout $(left) "${GPU_PIN[@]}" python3 -m benchmarks.terrain --sections $sec \
       --batches 16 --steps ${PROBE_STEPS:-1900} --verify-sizes ${PROBE_SIZES:-16 1600} \
-      --verify-plants randomized > $R/xla_probe_$i.txt 2>&1
+      --verify-plants randomized --mpc-unroll $u > $R/xla_probe_$i.txt 2>&1
     i=$((i + 1)); pack
   done ;;
+cpu_search)
+  [ -n "$CS_RESUME" ] && [ -d $CS_RESUME/cs ] && mkdir -p $R/cs && cp -r $CS_RESUME/cs/. $R/cs/
+  core=${CS_FREE_CORES:-2}; GPU_PIN=(taskset -c 0-$(( ${CS_FREE_CORES:-2} - 1 )))
+  while read -r tag seeds opts; do
+    [ -z "$tag" ] && continue
+    mkdir -p $R/cs/$tag
+    JAX_PLATFORMS=cpu timeout -k 20 $(left) nice -n 10 taskset -c $core python3 -m mjxplan.search \
+      --env-seed $seeds $opts --out $R/cs/$tag --no-picture >> $R/cs/$tag/log.txt 2>&1 &
+    core=$(( core + 1 < $(nproc) ? core + 1 : ${CS_FREE_CORES:-2} ))
+  done < "$CS_JOBS" ;;
+cpu_wait)
+  while [ -n "$(jobs -r)" ]; do sleep 30; pack; done; wait; pack ;;
 sweep)
   timeout $(left) python3 -m experiments.stone_size_sweep --out $R/exp $EXP_ARGS > $R/sweep.txt 2>&1
   pack ;;
@@ -304,10 +328,10 @@ robust_search)
     for step in ${RS_STEPS:-dyn single kin}; do
       v=$g:0.5:${step/single/dyn}:adjust:0.2:0.4:paper:${RS_K:-16q12}
       if [ $step = single ]; then
-        timeout -k 20 $(left) python3 -m benchmarks.search --out $R/rs1$RS_TAG --seeds 0-9 --batch-envs 1 \
+        timeout -k 20 $(left) "${GPU_PIN[@]}" python3 -m benchmarks.search --out $R/rs1$RS_TAG --seeds 0-9 --batch-envs 1 \
           --variants $v $RS_ARGS > $R/rsearch_${g}_single$RS_TAG.txt 2>&1
       else
-        timeout -k 20 $(left) python3 -m benchmarks.search --out $R/rs$RS_TAG --seeds 0-99 --variants $v \
+        timeout -k 20 $(left) "${GPU_PIN[@]}" python3 -m benchmarks.search --out $R/rs$RS_TAG --seeds 0-99 --variants $v \
           $RS_ARGS > $R/rsearch_${g}_$step$RS_TAG.txt 2>&1
       fi
       pack

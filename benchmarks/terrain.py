@@ -27,6 +27,7 @@ Sections (each appends its table to BENCHMARKS.md):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 
 import jax
@@ -96,12 +97,17 @@ def _plans_for(seeds, ratio):
     return jax.tree.map(lambda x: x[keep], terrains), np.stack(plans), np.asarray(seeds)[keep]
 
 
-def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str] = ("ideal",)
-                ) -> None:
+def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str] = ("ideal",),
+                mpc_unroll: int = 1) -> None:
     """One verification call's wall time against its number of plans [n], on each plant kind
-    of ``plants`` (each plan its own plant: randomized plants are samples from key 7)."""
+    of ``plants`` (each plan its own plant: randomized plants are samples from key 7), with
+    the MPC's Riccati sweeps unrolled ``mpc_unroll`` knots per loop iteration."""
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     cfg = verify_lib.default_verify_config(gait)
+    if mpc_unroll != 1:
+        cc = cfg.rollout.controller
+        cc = dataclasses.replace(cc, mpc=dataclasses.replace(cc.mpc, unroll=mpc_unroll))
+        cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, controller=cc))
     fn = verify_lib.make_verify_fn(stones, cfg, batched_terrain=True, batched_plant=True)
     params = ctrl.default_params(stones)
     terrains, plans, seeds = _plans_for(np.arange(400), 0.7)
@@ -123,7 +129,8 @@ def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str]
                          "accepted %", "compile s"], rows,
                         notes=f"Each plan on its own terrain and plant; {plans.shape[1]} "
                               "transitions + settle period + 0.3 s hold; median of 3 calls; "
-                              "plants: mjxplan/plant.py (randomized: samples from key 7)."))
+                              "plants: mjxplan/plant.py (randomized: samples from key 7); "
+                              f"MPC unroll {mpc_unroll} (mpc.MPCConfig.unroll)."))
 
 
 PLANTS = plant_lib.KINDS
@@ -243,6 +250,9 @@ def main(argv=None) -> None:
     p.add_argument("--verify-plants", default="ideal",
                    help="verify section: the plant kinds timed (default %(default)s; "
                         f"of {', '.join(PLANTS)})")
+    p.add_argument("--mpc-unroll", type=int, default=1,
+                   help="verify section: knots per loop iteration of the MPC's Riccati sweeps "
+                        "(mpc.MPCConfig.unroll; default %(default)s)")
     p.add_argument("--seeds", type=int, default=400)
     p.add_argument("--plants", default=",".join(PLANTS),
                    help="plants of the reference section (default %(default)s)")
@@ -285,11 +295,13 @@ def main(argv=None) -> None:
     gaits, ratios = gaits_of(args.gaits), ratios_of(args.ratios)
     if args.adjust_plant not in PLANTS:
         p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {args.adjust_plant!r}")
+    if args.mpc_unroll < 1:
+        p.error(f"--mpc-unroll takes a positive integer; got {args.mpc_unroll}")
     sections = args.sections.split(",")
     if "physics" in sections:
         physics(args.batches, args.steps)
     if "verify" in sections:
-        verify_cost("jump", args.verify_sizes, verify_plants)
+        verify_cost("jump", args.verify_sizes, verify_plants, args.mpc_unroll)
     if "reference" in sections:
         reference(args.seeds, reference_plants, gaits, ratios)
     if "adjustment" in sections:

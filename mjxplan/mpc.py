@@ -82,6 +82,8 @@ class MPCConfig:
       rho: ADMM penalty (on forces in N; scales with the force weight).
       relaxation: ADMM over-relaxation factor in (0, 2).
       power_iterations: FISTA's power-iteration steps for the step size.
+      unroll: knots per loop iteration of the ADMM's Riccati sweeps over the horizon (``lax.scan``'s
+        ``unroll``; the same arithmetic, fewer, longer loop iterations).
     """
 
     horizon: int = 25
@@ -91,6 +93,7 @@ class MPCConfig:
     rho: float = 1e-3
     relaxation: float = 1.6
     power_iterations: int = 12
+    unroll: int = 1
 
     def __post_init__(self):
         if self.solver not in ("admm", "fista"):
@@ -297,7 +300,7 @@ def _solve_admm(problem: MPCProblem, params: MPCParams, config: MPCConfig,
         return a.T @ p_next @ a + qux.T @ gain, (p_next, qux, gain, quu_inv)
 
     _, (p_seq, qux_seq, gains, quu_invs) = jax.lax.scan(factor, jnp.zeros((12, 12)), (b, q),
-                                                        reverse=True)
+                                                        reverse=True, unroll=config.unroll)
 
     def primal(z, y):
         """Minimises the quadratic cost + rho/2 |u - (z - y)|^2 subject to the dynamics."""
@@ -310,14 +313,15 @@ def _solve_admm(problem: MPCProblem, params: MPCParams, config: MPCConfig,
             return a.T @ h + qux.T @ kff, kff
 
         _, kffs = jax.lax.scan(backward, jnp.zeros(12),
-                               (b, p_seq, qux_seq, quu_invs, lin_u, q, x_ref, e), reverse=True)
+                               (b, p_seq, qux_seq, quu_invs, lin_u, q, x_ref, e), reverse=True,
+                               unroll=config.unroll)
 
         def forward(x, k_inputs):
             b_k, gain, kff, e_k = k_inputs
             u = gain @ x + kff
             return a @ x + b_k @ u + d + e_k, u
 
-        _, u = jax.lax.scan(forward, problem.x0, (b, gains, kffs, e))
+        _, u = jax.lax.scan(forward, problem.x0, (b, gains, kffs, e), unroll=config.unroll)
         return u
 
     proj = lambda f: project_forces(f.reshape(n, 4, 3), contact, params.mu,  # noqa: E731
