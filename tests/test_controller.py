@@ -175,6 +175,19 @@ def test_admm_matches_a_long_fista_solve(standing):
     assert float(f_a[0, :, 2].sum()) < 0.9 * params.mpc.mass * mpc.GRAVITY   # lets it sink
 
 
+def test_unrolled_riccati_sweeps_give_the_same_forces(standing):
+    """``MPCConfig.unroll`` changes the loop structure only: the same forces to float32
+    rounding, with a horizon the unroll does not divide too."""
+    import dataclasses
+    cfg, params, rs, cs = standing
+    problem = ctrl.mpc_problem(cfg, params, cs, rs)
+    solve = lambda c: jax.jit(lambda p: mpc.solve(p, params.mpc, c)[0])(problem)  # noqa: E731
+    base = np.asarray(solve(cfg.mpc))
+    for unroll in (4, cfg.mpc.horizon):
+        forces = np.asarray(solve(dataclasses.replace(cfg.mpc, unroll=unroll)))
+        np.testing.assert_allclose(forces, base, atol=1e-3 * np.abs(base).max())
+
+
 # ------------------------------------------------------------------------------------------
 # Closed-loop rollouts (jump gait, compiled once).
 
