@@ -14,7 +14,12 @@
 #           none): physics alone on stones (batch 16, PROBE_STEPS steps, default 1 900: a
 #           4-transition jump plan with its settle period; with unroll 1 only) and verification
 #           calls of PROBE_SIZES plans (default "16 1600": one candidate on 16 plants, 100 of
-#           them), randomized plants (each BENCHMARKS.md row names its XLA_FLAGS)
+#           them), randomized plants (each BENCHMARKS.md row names its XLA_FLAGS). Measured
+#           2026-12-25 (H200): physics alone 19 416 steps/s (1.57 s for the 1 900 steps), a call
+#           of 16 plans 4.86 s (compile 109 s); with +WHILE,+CONDITIONAL command buffers physics
+#           18 358 steps/s, and the deadline stopped the verification call's compilation after
+#           about 90 s (not measured); MPC unroll 25: 4.74 s. Run it alone: beside
+#           cpu_search's 14 processes the same call compiled in 175 s
 #   cpu_search  search CLI runs on the machine's CPU cores beside the GPU phases after it: each
 #           line of CS_JOBS (a file) is "TAG SEEDS OPTIONS...", run as python -m mjxplan.search
 #           --env-seed SEEDS OPTIONS --out $R/cs/TAG (JAX_PLATFORMS=cpu, nice 10, one core each,
@@ -83,7 +88,9 @@
 #           RS_ARGS: more benchmarks.search options (e.g. "--batch-envs 100 --max-candidates 1")
 #           results.tar.gz: rs/VARIANT/results.csv, rs1/VARIANT/results.csv (RS_TAG: a suffix
 #           of those folders, for runs of other RS_ARGS in one call)
-# Usage on the device machine: bash benchmarks/gpu_session.sh PHASE [PHASE...]
+# Usage on the device machine: MJXPLAN_COMMIT=<the local HEAD> bash benchmarks/gpu_session.sh
+# PHASE [PHASE...] (the device's copy of the tree reported the session's first commit,
+# 710c0fa+dirty, for a tree at 882f629 on 2026-12-25)
 export MJXPLAN_BENCHMARKS_MD=$OUT/BENCHMARKS.md PYTHONUNBUFFERED=1
 R=/tmp/res; mkdir -p $R/exp
 if [ "${EXP_SETTING:-ideal}" = realistic ]; then EXP_DIR=experiments/results/realistic

@@ -22,6 +22,12 @@ Sections (each appends its table to BENCHMARKS.md):
   the joint-PD hold at rest) and the others apart.
 - reference: per gait and stone ratio, the share of seeds (among ``--seeds``) with a
   straight-ahead plan (``terrain.straight_plan``) on which ``verify`` accepts it.
+- pieces: the compiled size of each piece of a jump verification rollout's physics step
+  (``mjx.step`` in a stone world, the controller's model terms, torque layer, estimator, and
+  a re-plan), vmapped over the first of ``--batches``, on this backend: fusions (on a GPU,
+  about its kernels per call, loop bodies counted once) and HLO instructions. A GPU call of
+  few plans is bound by the kernels it launches one after another, so this says where its
+  time can go.
 """
 
 from __future__ import annotations
@@ -131,6 +137,50 @@ def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str]
                               "transitions + settle period + 0.3 s hold; median of 3 calls; "
                               "plants: mjxplan/plant.py (randomized: samples from key 7); "
                               f"MPC unroll {mpc_unroll} (mpc.MPCConfig.unroll)."))
+
+
+def pieces(batch: int) -> None:
+    """Fusions and HLO instructions of each per-step piece of a jump verification rollout on
+    the nominal plant, compiled for ``batch`` robots on this backend."""
+    import collections
+    import re
+    from mjxplan import measurement
+    stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
+    cc = verify_lib.default_verify_config("jump").rollout.controller
+    params = ctrl.default_params(stones)
+    terrains, plans, _ = _plans_for(np.arange(40), 0.7)
+    t = jax.tree.map(lambda x: x[0], terrains)
+    world = terrain_lib.world_model(stones, t)
+    qpos, _ = terrain_lib.start_qpos(stones, t)
+    d = rollout.init_data(stones, qpos, model=world)
+    contact = rollout.geom_touching(stones, d, stones.ids.foot_geom)
+    rs = measurement.robot_state(stones, d.qpos, d.qvel, contact,
+                                 measurement.model_terms(stones, d.qpos, d.qvel))
+    cs = ctrl.init(cc, params, rs, jnp.asarray(plans[0], jnp.float32), plans.shape[1])
+    parts = [
+        ("mjx.step, stone world", lambda d, tau: rollout.step_with_torques(stones, d, tau, world),
+         (d, jnp.zeros((4, 3)))),
+        ("model terms (measurement.model_terms)",
+         lambda qp, qv: measurement.model_terms(stones, qp, qv), (d.qpos, d.qvel)),
+        ("torque layer (controller.torques)", lambda c, r: ctrl.torques(cc, params, c, r),
+         (cs, rs)),
+        ("estimator (controller.estimate)", lambda c, r: ctrl.estimate(cc, params, c, r),
+         (cs, rs)),
+        ("re-plan (controller.replan)", lambda c, r: ctrl.replan(cc, params, c, r), (cs, rs)),
+    ]
+    rows = []
+    for name, f, args in parts:
+        batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), args)
+        text = re.sub(r"/\*.*?\*/", "", jax.jit(jax.vmap(f)).lower(*batched).compile().as_text())
+        ops = collections.Counter(m.group(1) for m in
+                                  re.finditer(r"= [^=\n]*? ([a-z][\w-]*)\(", text))
+        rows.append([name, batch, ops["fusion"], ops["while"], sum(ops.values())])
+        print(rows[-1], flush=True)
+    print(common.append("Compiled size of a verification rollout's per-step pieces",
+                        ["piece", "batch", "fusions", "while loops", "HLO instructions"], rows,
+                        notes=f"jump, nominal plant, stone world of seed 0 (ratio 0.70); "
+                              f"per call of each piece (a re-plan runs every "
+                              f"{cc.replan_steps} physics steps); loop bodies counted once."))
 
 
 PLANTS = plant_lib.KINDS
@@ -304,6 +354,8 @@ def main(argv=None) -> None:
         verify_cost("jump", args.verify_sizes, verify_plants, args.mpc_unroll)
     if "reference" in sections:
         reference(args.seeds, reference_plants, gaits, ratios)
+    if "pieces" in sections:
+        pieces(args.batches[0])
     if "adjustment" in sections:
         if args.plans == ["straight"]:
             sets = _straight_plan_sets(gaits, ratios, args.seeds)

@@ -83,7 +83,10 @@ class MPCConfig:
       relaxation: ADMM over-relaxation factor in (0, 2).
       power_iterations: FISTA's power-iteration steps for the step size.
       unroll: knots per loop iteration of the ADMM's Riccati sweeps over the horizon (``lax.scan``'s
-        ``unroll``; the same arithmetic, fewer, longer loop iterations).
+        ``unroll``; the same arithmetic, fewer, longer loop iterations). Measured on a
+        verification call of one jump plan (``benchmarks.terrain --sections verify
+        --mpc-unroll``): unroll 25 is 1.76 times slower on the 2-core CPU (2 plans) and 2.5 %
+        faster on one H200 (16 plans, 4.74 s against 4.86 s), so the default stays 1.
     """
 
     horizon: int = 25
