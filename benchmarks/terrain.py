@@ -33,8 +33,10 @@ Sections (each appends its table to BENCHMARKS.md):
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import itertools
+import re
 
 import jax
 import jax.numpy as jnp
@@ -43,6 +45,7 @@ import numpy as np
 from benchmarks import common
 from mjxplan import controller as ctrl
 from mjxplan import gait as gait_lib
+from mjxplan import measurement
 from mjxplan import plant as plant_lib
 from mjxplan import robot as robot_lib
 from mjxplan import rollout
@@ -141,10 +144,9 @@ def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str]
 
 def pieces(batch: int) -> None:
     """Fusions and HLO instructions of each per-step piece of a jump verification rollout on
-    the nominal plant, compiled for ``batch`` robots on this backend."""
-    import collections
-    import re
-    from mjxplan import measurement
+    a non-exact plant (the nominal one: its model terms are computed at every measurement),
+    compiled for ``batch`` robots on this backend. The physics step is the stone world's
+    model's; a plant changes that model's numbers, not its shapes."""
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     cc = verify_lib.default_verify_config("jump").rollout.controller
     params = ctrl.default_params(stones)
@@ -178,7 +180,8 @@ def pieces(batch: int) -> None:
         print(rows[-1], flush=True)
     print(common.append("Compiled size of a verification rollout's per-step pieces",
                         ["piece", "batch", "fusions", "while loops", "HLO instructions"], rows,
-                        notes=f"jump, nominal plant, stone world of seed 0 (ratio 0.70); "
+                        notes=f"jump, a non-exact plant's pieces (model terms every step), "
+                              f"the stone world of seed 0 (ratio 0.70); "
                               f"per call of each piece (a re-plan runs every "
                               f"{cc.replan_steps} physics steps); loop bodies counted once."))
 
