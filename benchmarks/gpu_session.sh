@@ -174,6 +174,7 @@ xla_probe)
     i=$((i + 1)); pack
   done ;;
 cpu_search)
+  [ -f "$CS_JOBS" ] || { echo "error: CS_JOBS must name a job file, got '$CS_JOBS'" >&2; exit 2; }
   [ -n "$CS_RESUME" ] && [ -d $CS_RESUME/cs ] && mkdir -p $R/cs && cp -r $CS_RESUME/cs/. $R/cs/
   core=${CS_FREE_CORES:-2}; GPU_PIN=(taskset -c 0-$(( ${CS_FREE_CORES:-2} - 1 )))
   while read -r tag seeds opts; do

@@ -87,7 +87,8 @@ def physics(batches: list[int], steps: int) -> None:
     print(common.append("Physics on stepping stones vs flat ground (joint PD stand)",
                         ["batch", "steps", "flat steps/s", "stones steps/s", "ratio",
                          "standing after %", "compile s flat / stones"], rows,
-                        notes="35-stone scene, one generated terrain (ratio 0.60) per robot, "
+                        notes="Ideal plant (the model's own parameters, no plant applied); "
+                              "35-stone scene, one generated terrain (ratio 0.60) per robot, "
                               f"feet and shanks collide with stones, broad phase keeps the "
                               f"{robot_lib.STONE_PAIRS} closest pairs per geom-type group."))
 
@@ -180,7 +181,8 @@ def pieces(batch: int) -> None:
         print(rows[-1], flush=True)
     print(common.append("Compiled size of a verification rollout's per-step pieces",
                         ["piece", "batch", "fusions", "while loops", "HLO instructions"], rows,
-                        notes=f"jump, a non-exact plant's pieces (model terms every step), "
+                        notes=f"jump, the nominal plant's pieces (a non-exact plant: model terms "
+                              f"every step; the step sized with the model's own parameters), "
                               f"the stone world of seed 0 (ratio 0.70); "
                               f"per call of each piece (a re-plan runs every "
                               f"{cc.replan_steps} physics steps); loop bodies counted once."))
