@@ -22,12 +22,14 @@ Sections (each appends its table to BENCHMARKS.md):
   the joint-PD hold at rest) and the others apart.
 - reference: per gait and stone ratio, the share of seeds (among ``--seeds``) with a
   straight-ahead plan (``terrain.straight_plan``) on which ``verify`` accepts it.
-- pieces: the compiled size of each piece of a jump verification rollout's physics step
-  (``mjx.step`` in a stone world, the controller's model terms, torque layer, estimator, and
-  a re-plan), vmapped over the first of ``--batches``, on this backend: fusions (on a GPU,
-  about its kernels per call, loop bodies counted once) and HLO instructions. A GPU call of
-  few plans is bound by the kernels it launches one after another, so this says where its
-  time can go.
+- pieces: each piece of a jump verification rollout's physics step (``mjx.step`` in a stone
+  world, the controller's model terms, torque layer, estimator, and a re-plan), vmapped over
+  the first of ``--batches``, on this backend: its compiled size (fusions, on a GPU about its
+  kernels per call with loop bodies counted once; library calls; while loops; HLO
+  instructions) and its time per call, in a loop of ``--steps`` calls whose inputs depend on
+  the previous call's outputs (so that nothing is hoisted out of the loop). A GPU call of few
+  plans is bound by the kernels it launches one after another, so this says where its time
+  goes.
 """
 
 from __future__ import annotations
@@ -143,11 +145,30 @@ def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str]
                               f"MPC unroll {mpc_unroll} (mpc.MPCConfig.unroll)."))
 
 
-def pieces(batch: int) -> None:
-    """Fusions and HLO instructions of each per-step piece of a jump verification rollout on
-    a non-exact plant (the nominal one: its model terms are computed at every measurement),
-    compiled for ``batch`` robots on this backend. The physics step is the stone world's
-    model's; a plant changes that model's numbers, not its shapes."""
+def _chained_loop(f, steps: int):
+    """``steps`` calls of ``f`` in one ``lax.scan``, each call's float inputs shifted by a
+    number that depends on the previous call's outputs (about 1e-30 times their sum: it
+    leaves the values as they are but keeps XLA from hoisting the call out of the loop)."""
+    def floating(x):
+        return jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+
+    def run(args):
+        def body(shift, _):
+            moved = jax.tree.map(lambda x: x + shift.astype(x.dtype) if floating(x) else x,
+                                 args)
+            total = sum(jnp.sum(x.astype(jnp.float32))
+                        for x in jax.tree.leaves(f(*moved)) if floating(x))
+            return shift + 1e-30 * jnp.nan_to_num(total), None
+        return jax.lax.scan(body, jnp.float32(0.0), None, length=steps)[0]
+    return jax.jit(run)
+
+
+def pieces(batch: int, steps: int) -> None:
+    """Compiled size and time per call of each per-step piece of a jump verification rollout
+    on a non-exact plant (the nominal one: its model terms are computed at every
+    measurement), for ``batch`` robots on this backend, timed over ``steps`` chained calls.
+    The physics step is the stone world's model's; a plant changes that model's numbers, not
+    its shapes."""
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     cc = verify_lib.default_verify_config("jump").rollout.controller
     params = ctrl.default_params(stones)
@@ -172,20 +193,28 @@ def pieces(batch: int) -> None:
         ("re-plan (controller.replan)", lambda c, r: ctrl.replan(cc, params, c, r), (cs, rs)),
     ]
     rows = []
-    for name, f, args in parts:
-        batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), args)
-        text = re.sub(r"/\*.*?\*/", "", jax.jit(jax.vmap(f)).lower(*batched).compile().as_text())
-        ops = collections.Counter(m.group(1) for m in
-                                  re.finditer(r"= [^=\n]*? ([a-z][\w-]*)\(", text))
-        rows.append([name, batch, ops["fusion"], ops["while"], sum(ops.values())])
-        print(rows[-1], flush=True)
-    print(common.append("Compiled size of a verification rollout's per-step pieces",
-                        ["piece", "batch", "fusions", "while loops", "HLO instructions"], rows,
+    with jax.default_matmul_precision("highest"):        # as ``rollout.rollout`` runs them
+        for name, f, args in parts:
+            batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), args)
+            text = re.sub(r"/\*.*?\*/", "", jax.jit(jax.vmap(f)).lower(*batched).compile().as_text())
+            ops = collections.Counter(m.group(1) for m in
+                                      re.finditer(r"= [^=\n]*? ([a-z][\w-]*)\(", text))
+            compile_s, run_s, _ = common.timed(_chained_loop(jax.vmap(f), steps), batched)
+            rows.append([name, batch, ops["fusion"], ops["custom-call"], ops["while"],
+                         sum(ops.values()), f"{1e3 * run_s / steps:.3f}", f"{compile_s:.0f}"])
+            print(rows[-1], flush=True)
+    print(common.append("Compiled size and time of a verification rollout's per-step pieces",
+                        ["piece", "batch", "fusions", "library calls", "while loops",
+                         "HLO instructions", "ms per call", "compile s"], rows,
                         notes=f"jump, the nominal plant's pieces (a non-exact plant: model terms "
                               f"every step; the step sized with the model's own parameters), "
                               f"the stone world of seed 0 (ratio 0.70); "
                               f"per call of each piece (a re-plan runs every "
-                              f"{cc.replan_steps} physics steps); loop bodies counted once."))
+                              f"{cc.replan_steps} physics steps); loop bodies counted once; "
+                              f"library calls: custom calls (LAPACK on a CPU, cuBLAS / cuSOLVER "
+                              f"on a GPU); time: median of 3 loops of {steps} chained calls "
+                              f"(benchmarks.terrain._chained_loop), float32 products at "
+                              f"'highest' precision as in rollouts."))
 
 
 PLANTS = plant_lib.KINDS
@@ -360,7 +389,7 @@ def main(argv=None) -> None:
     if "reference" in sections:
         reference(args.seeds, reference_plants, gaits, ratios)
     if "pieces" in sections:
-        pieces(args.batches[0])
+        pieces(args.batches[0], args.steps)
     if "adjustment" in sections:
         if args.plans == ["straight"]:
             sets = _straight_plan_sets(gaits, ratios, args.seeds)

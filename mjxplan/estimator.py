@@ -161,7 +161,7 @@ def expected_acceleration(rs: RobotState, forces: jax.Array, pushing: jax.Array,
     lin = f.sum(axis=0) / mass + GRAVITY
     rot = geometry.quat_to_mat(rs.quat)
     torque = jnp.cross(contact_pos - rs.com, f).sum(axis=0)
-    ang = rot @ jnp.linalg.solve(inertia, rot.T @ torque)
+    ang = rot @ geometry.solve(inertia, rot.T @ torque)
     return lin, ang
 
 

@@ -160,3 +160,41 @@ def to_frame(points: jax.Array, origin: jax.Array, yaw: jax.Array) -> jax.Array:
 def from_frame(points: jax.Array, origin: jax.Array, yaw: jax.Array) -> jax.Array:
     """Inverse of ``to_frame``: points [..., 3] in that frame -> world [..., 3]."""
     return points @ rot_z(yaw).T + origin
+
+
+# --------------------------------------------------------------------------------------------
+# Small linear systems.
+
+
+def solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``x`` with ``a @ x = b``: ``a`` [..., n, n], ``b`` [..., n] or [..., n, k], for small
+    static ``n`` (the controller's 2x2 to 12x12 systems).
+
+    Gauss-Jordan elimination with partial pivoting, unrolled over rows and columns: every
+    operation is elementwise on static slices (the pivot search and the row swaps included, as
+    comparisons and selects), so XLA fuses the whole solve with its neighbours into few
+    kernels. ``jnp.linalg.solve`` lowers to an LU library call and a pivoting loop (LAPACK and
+    a while loop on a CPU; cuBLAS / cuSOLVER kernels on a GPU), which a batched rollout pays at
+    every physics step. Same accuracy class as LU with partial pivoting."""
+    vector = b.ndim == a.ndim - 1
+    n = a.shape[-1]
+    m = jnp.concatenate([a, b[..., None] if vector else b], axis=-1)     # [..., n, n + k]
+    rows = [m[..., j, :] for j in range(n)]                               # n x [..., n + k]
+    for i in range(n):
+        # Pivot: the row j >= i with the largest |entry| in column i, moved to row i.
+        best, size = jnp.full(m.shape[:-2], i), jnp.abs(rows[i][..., i])
+        for j in range(i + 1, n):
+            larger = jnp.abs(rows[j][..., i]) > size
+            best, size = jnp.where(larger, j, best), jnp.where(larger, jnp.abs(rows[j][..., i]), size)
+        old_i = rows[i]
+        for j in range(i + 1, n):
+            picked = (best == j)[..., None]
+            rows[i] = jnp.where(picked, rows[j], rows[i])
+            rows[j] = jnp.where(picked, old_i, rows[j])
+        # Scale row i to a unit pivot and clear column i from every other row.
+        rows[i] = rows[i] / rows[i][..., i, None]
+        for j in range(n):
+            if j != i:
+                rows[j] = rows[j] - rows[j][..., i, None] * rows[i]
+    x = jnp.stack(rows, axis=-2)[..., n:]
+    return x[..., 0] if vector else x

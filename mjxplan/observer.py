@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mjxplan.geometry import quat_to_mat
+from mjxplan.geometry import quat_to_mat, solve
 from mjxplan.robot import RobotState
 
 
@@ -123,7 +123,7 @@ def record_torque(obs: LossObserver, tau: jax.Array) -> LossObserver:
 def estimate(config: ObserverConfig, obs: LossObserver) -> jax.Array:
     """[4, 3, 2] the extra damping (N m s/rad) and friction loss (N m) of each joint."""
     a = obs.gram + config.ridge * jnp.eye(2)
-    theta = jnp.linalg.solve(a, obs.moment[..., None])[..., 0]
+    theta = solve(a, obs.moment)
     return jnp.clip(theta, 0.0, jnp.array([config.max_damping, config.max_friction]))
 
 

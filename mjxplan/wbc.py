@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from mjxplan import robot as robot_lib
-from mjxplan.geometry import quat_to_mat, skew
+from mjxplan.geometry import quat_to_mat, skew, solve
 from mjxplan.robot import RobotState
 
 
@@ -90,14 +90,14 @@ def _stance_dynamics(feet: FeetKinematics, rs: RobotState, stance: jax.Array,
         [jnp.broadcast_to(jnp.eye(3), (4, 3, 3)), -skew(rel) @ rot], axis=-1)
     jt = jnp.swapaxes(feet.contact_jac, -1, -2)
     normal = jt @ feet.contact_jac + 1e-6 * jnp.eye(3)
-    legs_from_base = -jnp.linalg.solve(normal, jt @ foot_from_base)     # [4, 3, 6]
+    legs_from_base = -solve(normal, jt @ foot_from_base)     # [4, 3, 6]
     legs_from_base = jnp.where(stance[:, None, None], legs_from_base, 0.0)
     s_map = jnp.concatenate([jnp.eye(6), legs_from_base.reshape(12, 6)], axis=0)   # [18, 6]
     # Generalized contact force: base linear f, base angular R^T (rel x f), legs J^T f.
     gen_f = jnp.concatenate([f.sum(axis=0), rot.T @ jnp.cross(rel, f).sum(axis=0),
                              jnp.einsum("ljx,lx->lj", jt, f).reshape(12)])
     ms = rs.mass_matrix @ s_map                                          # [18, 6]
-    base_acc = jnp.linalg.solve(ms[:6], gen_f[:6] - rs.bias[:6])
+    base_acc = solve(ms[:6], gen_f[:6] - rs.bias[:6])
     return base_acc, ms, gen_f
 
 

@@ -118,3 +118,27 @@ def test_functions_jit_and_vmap():
     assert mats.shape == (8, 3, 3)
     yaws = jax.vmap(geometry.heading_yaw)(qs)
     assert yaws.shape == (8,)
+
+
+@pytest.mark.parametrize("n", [2, 3, 6, 12])
+def test_solve_matches_float64_reference(n):
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=(5, n, n)).astype(np.float32)
+    b = rng.normal(size=(5, n, 4)).astype(np.float32)
+    ref = np.linalg.solve(a.astype(np.float64), b.astype(np.float64))
+    scale = np.abs(ref).max()
+    x = np.asarray(jax.jit(geometry.solve)(a, b))                  # batch dims and k columns
+    assert np.abs(x - ref).max() <= 1e-4 * scale
+    v = np.asarray(jax.vmap(geometry.solve)(a, b[..., 0]))          # one right-hand side
+    assert v.shape == (5, n)
+    assert np.abs(v - ref[..., 0]).max() <= 1e-4 * scale
+
+
+def test_solve_pivots_on_zero_and_tiny_diagonals():
+    # Without row swaps the first has a zero pivot and the second loses every digit.
+    np.testing.assert_allclose(geometry.solve(jnp.array([[0.0, 1.0], [1.0, 0.0]]),
+                                              jnp.array([2.0, 3.0])), [3.0, 2.0])
+    a = jnp.array([[1e-8, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 2.0]])
+    np.testing.assert_allclose(geometry.solve(a, jnp.array([1.0, 2.0, 4.0])),
+                               np.linalg.solve(np.asarray(a, np.float64), [1.0, 2.0, 4.0]),
+                               rtol=1e-5)
