@@ -20,6 +20,15 @@
 #           18 358 steps/s, and the deadline stopped the verification call's compilation after
 #           about 90 s (not measured); MPC unroll 25: 4.74 s. Run it alone: beside
 #           cpu_search's 14 processes the same call compiled in 175 s
+#   compare  benchmarks.terrain with COMPARE_ARGS (default "--sections verify --verify-sizes 16
+#           --verify-plants randomized") on this tree, then on an earlier commit's package in
+#           .base_tree/ run by this tree's benchmarks/, in one call on one card: the before and
+#           after of a speed change, each row naming its commit. Make .base_tree here first (it
+#           is not tracked; carry it): echo /.base_tree/ >> .git/info/exclude; mkdir -p
+#           .base_tree && git archive COMMIT mjxplan assets/__init__.py assets/go2 | tar -x -C
+#           .base_tree && echo COMMIT > .base_tree/COMMIT (add assets/checkpoints for sections
+#           that load networks). Run 2026-12-25 (H200, COMMIT bb8eafc, by hand before the phase
+#           existed): a call of 16 jump plans 3.66 s at bbf657f against 4.50 s
 #   cpu_search  search CLI runs on the machine's CPU cores beside the GPU phases after it: each
 #           line of CS_JOBS (a file) is "TAG SEEDS OPTIONS...", run as python -m mjxplan.search
 #           --env-seed SEEDS OPTIONS --out $R/cs/TAG (JAX_PLATFORMS=cpu, nice 10, one core each,
@@ -173,6 +182,13 @@ xla_probe)
       --verify-plants randomized --mpc-unroll $u > $R/xla_probe_$i.txt 2>&1
     i=$((i + 1)); pack
   done ;;
+compare)
+  [ -f .base_tree/COMMIT ] || { echo "error: compare needs .base_tree/COMMIT (see the phase's comment)" >&2; exit 2; }
+  rm -rf .base_tree/benchmarks && cp -r benchmarks .base_tree/
+  CA=${COMPARE_ARGS:---sections verify --verify-sizes 16 --verify-plants randomized}
+  timeout $(left) "${GPU_PIN[@]}" python3 -m benchmarks.terrain $CA > $R/compare_new.txt 2>&1; pack
+  (cd .base_tree && MJXPLAN_COMMIT=$(cat COMMIT) timeout $(left) "${GPU_PIN[@]}" \
+    python3 -m benchmarks.terrain $CA) > $R/compare_base.txt 2>&1; pack ;;
 cpu_search)
   [ -f "$CS_JOBS" ] || { echo "error: CS_JOBS must name a job file, got '$CS_JOBS'" >&2; exit 2; }
   [ -n "$CS_RESUME" ] && [ -d $CS_RESUME/cs ] && mkdir -p $R/cs && cp -r $CS_RESUME/cs/. $R/cs/
