@@ -1,4 +1,5 @@
-"""Quaternions, rotations, cross-product matrices, angle wrapping and heading frames.
+"""Quaternions, rotations, cross-product matrices, angle wrapping, heading frames and small
+linear solves.
 
 The one math module of mjxplan: every other module takes its rotations from here, so that no
 module imports another for math only. Everything is pure JAX and written for one item (``jit`` /
@@ -168,14 +169,20 @@ def from_frame(points: jax.Array, origin: jax.Array, yaw: jax.Array) -> jax.Arra
 
 def solve(a: jax.Array, b: jax.Array) -> jax.Array:
     """``x`` with ``a @ x = b``: ``a`` [..., n, n], ``b`` [..., n] or [..., n, k], for small
-    static ``n`` (the controller's 2x2 to 12x12 systems).
+    static ``n`` (the controller's per-step 2x2 to 6x6 systems; the work grows as n^3 in
+    unrolled operations, so not for large ones).
 
     Gauss-Jordan elimination with partial pivoting, unrolled over rows and columns: every
     operation is elementwise on static slices (the pivot search and the row swaps included, as
-    comparisons and selects), so XLA fuses the whole solve with its neighbours into few
-    kernels. ``jnp.linalg.solve`` lowers to an LU library call and a pivoting loop (LAPACK and
-    a while loop on a CPU; cuBLAS / cuSOLVER kernels on a GPU), which a batched rollout pays at
-    every physics step. Same accuracy class as LU with partial pivoting."""
+    comparisons and selects), so XLA can fuse it with its neighbours: no library call, no
+    loop. ``jnp.linalg.solve`` lowers to an LU library call and a pivoting loop (LAPACK and a
+    while loop on a CPU; cuBLAS / cuSOLVER kernels on a GPU), which a batched rollout pays at
+    every physics step. Measured (``benchmarks.terrain --sections verify``, 16 jump plans on
+    randomized plants, one H200, 2026-12-25): 3.66 s a verification call against 4.50 s with
+    ``jnp.linalg.solve`` in the torque layer, estimator and observer. Same accuracy class as
+    LU with partial pivoting; not bit-identical to it, so a search rerun from before this solver came
+    in (bbf657f) can differ in its figures' last digits, and a marginal candidate's verdict
+    can flip."""
     vector = b.ndim == a.ndim - 1
     n = a.shape[-1]
     m = jnp.concatenate([a, b[..., None] if vector else b], axis=-1)     # [..., n, n + k]
