@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common
+from mjxplan import cli
 from mjxplan import controller as ctrl
 from mjxplan import gait as gait_lib
 from mjxplan import measurement
@@ -328,16 +329,16 @@ def adjustment(plan_sets, checkpoints: str | None, plant: str = "nominal") -> No
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sections", default="physics,verify,reference")
-    p.add_argument("--batches", type=int, nargs="+", default=[64])
-    p.add_argument("--steps", type=int, default=500)
+    p.add_argument("--batches", type=cli.integer("--batches", True), nargs="+", default=[64])
+    p.add_argument("--steps", type=cli.integer("--steps", True), default=500)
     p.add_argument("--verify-sizes", type=int, nargs="+", default=[1, 64])
     p.add_argument("--verify-plants", default="ideal",
                    help="verify section: the plant kinds timed (default %(default)s; "
                         f"of {', '.join(PLANTS)})")
-    p.add_argument("--mpc-unroll", type=int, default=1,
+    p.add_argument("--mpc-unroll", type=cli.integer("--mpc-unroll", True), default=1,
                    help="verify section: knots per loop iteration of the MPC's Riccati sweeps "
                         "(mpc.MPCConfig.unroll; default %(default)s)")
-    p.add_argument("--seeds", type=int, default=400)
+    p.add_argument("--seeds", type=cli.integer("--seeds", True), default=400)
     p.add_argument("--plants", default=",".join(PLANTS),
                    help="plants of the reference section (default %(default)s)")
     p.add_argument("--gaits", default="jump,trot", help="gaits of the reference section")
@@ -379,8 +380,6 @@ def main(argv=None) -> None:
     gaits, ratios = gaits_of(args.gaits), ratios_of(args.ratios)
     if args.adjust_plant not in PLANTS:
         p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {args.adjust_plant!r}")
-    if args.mpc_unroll < 1:
-        p.error(f"--mpc-unroll takes a positive integer; got {args.mpc_unroll}")
     sections = args.sections.split(",")
     if "physics" in sections:
         physics(args.batches, args.steps)

@@ -180,9 +180,9 @@ def solve(a: jax.Array, b: jax.Array) -> jax.Array:
     every physics step. Measured (``benchmarks.terrain --sections verify``, 16 jump plans on
     randomized plants, one H200, 2026-12-25): 3.66 s a verification call against 4.50 s with
     ``jnp.linalg.solve`` in the torque layer, estimator and observer. Same accuracy class as
-    LU with partial pivoting; not bit-identical to it, so a search rerun from before this solver came
-    in (bbf657f) can differ in its figures' last digits, and a marginal candidate's verdict
-    can flip."""
+    LU with partial pivoting; not bit-identical to it, so a search rerun from before this
+    solver came in (bbf657f) can differ in its figures' last digits, and a marginal
+    candidate's verdict can flip."""
     vector = b.ndim == a.ndim - 1
     n = a.shape[-1]
     m = jnp.concatenate([a, b[..., None] if vector else b], axis=-1)     # [..., n, n + k]
@@ -191,8 +191,9 @@ def solve(a: jax.Array, b: jax.Array) -> jax.Array:
         # Pivot: the row j >= i with the largest |entry| in column i, moved to row i.
         best, size = jnp.full(m.shape[:-2], i), jnp.abs(rows[i][..., i])
         for j in range(i + 1, n):
-            larger = jnp.abs(rows[j][..., i]) > size
-            best, size = jnp.where(larger, j, best), jnp.where(larger, jnp.abs(rows[j][..., i]), size)
+            candidate = jnp.abs(rows[j][..., i])
+            larger = candidate > size
+            best, size = jnp.where(larger, j, best), jnp.where(larger, candidate, size)
         old_i = rows[i]
         for j in range(i + 1, n):
             picked = (best == j)[..., None]

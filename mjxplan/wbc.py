@@ -90,7 +90,7 @@ def _stance_dynamics(feet: FeetKinematics, rs: RobotState, stance: jax.Array,
         [jnp.broadcast_to(jnp.eye(3), (4, 3, 3)), -skew(rel) @ rot], axis=-1)
     jt = jnp.swapaxes(feet.contact_jac, -1, -2)
     normal = jt @ feet.contact_jac + 1e-6 * jnp.eye(3)
-    legs_from_base = -solve(normal, jt @ foot_from_base)     # [4, 3, 6]
+    legs_from_base = -solve(normal, jt @ foot_from_base)                # [4, 3, 6]
     legs_from_base = jnp.where(stance[:, None, None], legs_from_base, 0.0)
     s_map = jnp.concatenate([jnp.eye(6), legs_from_base.reshape(12, 6)], axis=0)   # [18, 6]
     # Generalized contact force: base linear f, base angular R^T (rel x f), legs J^T f.
