@@ -160,11 +160,14 @@ class Batching:
       batch_envs: searches run in lock step, their candidates verified in one call.
       max_candidates: plans per search in one call (``PlannerConfig.max_candidates``).
       plants: plants each candidate is verified on in that call (``PlannerConfig.plants``).
+      verify_cores: the host CPU cores a call's rollouts are split across, 0 for the default
+        device (``PlannerConfig.verify_cores``).
     """
 
     batch_envs: int
     max_candidates: int
     plants: int = 1
+    verify_cores: int = 0
 
 
 #: Robust verification's plants per candidate on an accelerator (on a CPU: 1, the nominal
@@ -173,9 +176,24 @@ class Batching:
 ACCELERATOR_PLANTS = 16
 
 
+def use_host_cores() -> int:
+    """Gives this process one CPU device per core it may run on (``jax_num_cpu_devices``), so
+    that verification can split a call's rollouts across them (``PlannerConfig.verify_cores``;
+    XLA runs each CPU device's program on one core). Call it before JAX's backends start, in a
+    process that runs alone (under ``jax.distributed`` each process keeps one). Where
+    ``XLA_FLAGS`` sets ``--xla_force_host_platform_device_count`` that decides instead.
+    Returns the cores."""
+    import jax
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        jax.config.update("jax_num_cpu_devices", max(1, cores or 1))
+    return cores or 1
+
+
 def default_batching(num_searches: int, batch_envs: int | None = None,
                      max_candidates: int | None = None, backend: str | None = None,
-                     plants: int | None = None) -> Batching:
+                     plants: int | None = None, verify_cores: int | None = None,
+                     cores: int | None = None) -> Batching:
     """The backend-dependent batching defaults, decided here for every entry point.
 
     On a CPU, a rollout batch costs about its size times one plan and the first candidate
@@ -191,22 +209,33 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
     nominal plant), on an accelerator ``ACCELERATOR_PLANTS``, the lock-step batch shrinking so
     that a call stays ``ACCELERATOR_PLANS_PER_CALL`` rollouts.
 
+    On a CPU a call of several rollouts is split across the host's cores, one device each
+    (``verify_cores``, as many as there are rollouts or cores; measured on the 2-core CPU, 2
+    straight jump plans on randomized plants: 0.69 s a call split, 1.42 s on one core). On an
+    accelerator the call stays on it.
+
     Args:
       num_searches: searches asked for (a search alone verifies one candidate per call; the
         lock-step batch is no larger than this; cap it by what is left to run).
-      batch_envs, max_candidates, plants: the user's choices (None: decide).
+      batch_envs, max_candidates, plants, verify_cores: the user's choices (None: decide).
       backend: ``jax.default_backend()`` when None.
+      cores: the process's CPU devices (None: ``jax.local_devices(backend="cpu")``).
     """
     import jax
     backend = backend or jax.default_backend()
     if backend == "cpu":
-        return Batching(min(batch_envs or 1, max(num_searches, 1)), max_candidates or 1,
-                        plants or 1)
+        envs = min(batch_envs or 1, max(num_searches, 1))
+        k, plants = max_candidates or 1, plants or 1
+        if verify_cores is None:
+            cores = cores or len(jax.local_devices(backend="cpu"))
+            rollouts = envs * k * plants
+            verify_cores = min(cores, rollouts) if min(cores, rollouts) > 1 else 0
+        return Batching(envs, k, plants, verify_cores)
     alone = batch_envs == 1 or num_searches <= 1
     k = max_candidates or (1 if alone else 8)
     plants = plants or ACCELERATOR_PLANTS
     envs = batch_envs or max(1, ACCELERATOR_PLANS_PER_CALL // (k * plants))
-    return Batching(min(envs, max(num_searches, 1)), k, plants)
+    return Batching(min(envs, max(num_searches, 1)), k, plants, verify_cores or 0)
 
 
 def parse_floats(text: str, name: str) -> list[float]:

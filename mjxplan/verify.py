@@ -50,10 +50,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Callable
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from mjxplan import controller as ctrl
@@ -344,9 +345,45 @@ def robust(v: Verification, k: int, quorum: int | None = None,
 VerifyFn = Callable[..., Verification]
 
 
+def split_across(devices: Sequence[jax.Device], batch_fn: Callable,
+                 batched: Sequence[bool]) -> Callable:
+    """``batch_fn`` with the leading axis of its ``batched`` arguments split across
+    ``devices``, each device running its share of the batch on its own (``jax.shard_map``
+    over a one-axis mesh: no communication, the rows are independent). B need not divide by
+    the devices: the batch is padded with copies of its last row, and the outputs [B] are cut
+    back. The arguments must live on those devices (``replicated``), or be host arrays.
+
+    Meant for the host's CPU cores as devices (``jax_num_cpu_devices``): XLA runs a CPU
+    device's program on one core, so a batch of a few rollouts uses one core unless split.
+    """
+    devices = list(devices)
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("plans",))
+    spec = jax.sharding.PartitionSpec
+    specs = tuple(spec("plans") if b else spec() for b in batched)
+    sharded = jax.shard_map(batch_fn, mesh=mesh, in_specs=specs, out_specs=spec("plans"),
+                            check_vma=False)
+
+    def fn(*args):
+        size = next(jax.tree.leaves(a)[0].shape[0] for a, b in zip(args, batched) if b)
+        pad = -size % len(devices)
+        grow = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
+        args = [jax.tree.map(grow, a) if b and pad else a for a, b in zip(args, batched)]
+        return jax.tree.map(lambda x: x[:size], sharded(*args))
+
+    return fn
+
+
+def replicated(devices: Sequence[jax.Device], tree):
+    """``tree``'s arrays copied onto every one of ``devices`` (the inputs of a
+    ``split_across`` function compiled for them)."""
+    mesh = jax.sharding.Mesh(np.asarray(list(devices)), ("plans",))
+    return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+
+
 def make_verify_fn(robot: Robot, config: VerifyConfig,
                    residual_fn: rollout_lib.ResidualFn | None = None,
-                   batched_terrain: bool = False, batched_plant: bool = False) -> VerifyFn:
+                   batched_terrain: bool = False, batched_plant: bool = False,
+                   devices: Sequence[jax.Device] | None = None) -> VerifyFn:
     """The jitted, vmapped ``verify_one`` over a batch of plans.
 
     Args:
@@ -356,6 +393,8 @@ def make_verify_fn(robot: Robot, config: VerifyConfig,
       batched_terrain: the terrain argument carries a leading ``[B]`` axis (one terrain per
         plan) instead of one terrain shared by the batch.
       batched_plant: the plant argument carries a leading ``[B]`` axis (one plant per plan).
+      devices: more than one: the batch is split across them (``split_across``; give the
+        arguments ``replicated`` on them); None or one: the batch runs where its inputs are.
 
     Returns:
       ``fn(params, terrain(s), plans [B, T, 4, 3], num_transitions, plant=None, keys=None)``:
@@ -369,6 +408,9 @@ def make_verify_fn(robot: Robot, config: VerifyConfig,
                                                           plant=plant, key=key),
                      in_axes=(None, 0 if batched_terrain else None, 0, None,
                               0 if batched_plant else None, 0))
+    if devices is not None and len(devices) > 1:
+        batch = split_across(devices, batch, (False, batched_terrain, True, False,
+                                              batched_plant, True))
 
     def fn(params, terrain, plans, num_transitions, plant=None, keys=None):
         if keys is None:
@@ -381,7 +423,8 @@ def make_verify_fn(robot: Robot, config: VerifyConfig,
 def make_robust_verify_fn(robot: Robot, config: VerifyConfig, k: int, quorum: int | None = None,
                           residual_fn: rollout_lib.ResidualFn | None = None,
                           batched_terrain: bool = False,
-                          require_first: bool = False) -> VerifyFn:
+                          require_first: bool = False,
+                          devices: Sequence[jax.Device] | None = None) -> VerifyFn:
     """The jitted robust verification of candidates on ``k`` plants each (``robust``).
 
     Returns:
@@ -390,9 +433,11 @@ def make_robust_verify_fn(robot: Robot, config: VerifyConfig, k: int, quorum: in
       C * k), passing where ``quorum`` (default ``default_quorum(k)``) succeed, the first
       plant among them with ``require_first``, with each run's ``failure_cause``
       (``plant_cause``, ``plant_transition`` [C, k]). ``plants``, ``keys``: e.g.
-      ``verification_plants``.
+      ``verification_plants``. ``devices``: the C * k rollouts split across them
+      (``make_verify_fn``).
     """
-    fn = make_verify_fn(robot, config, residual_fn, batched_terrain, batched_plant=True)
+    fn = make_verify_fn(robot, config, residual_fn, batched_terrain, batched_plant=True,
+                        devices=devices)
 
     def robust_fn(params, terrain, plans, num_transitions, plants, keys):
         c = plans.shape[0]                                  # candidate i on plant j: i * k + j

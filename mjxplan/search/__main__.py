@@ -63,12 +63,17 @@ def parser() -> cli.Parser:
     p.add_argument("--terrain", help="plan on this terrain JSON file instead of a seed")
     p.add_argument("--size-ratio", type=cli.real("--size-ratio"), default=0.5,
                    help="stone side / 0.14 m for generated terrains (default %(default)s)")
-    cli.add_config_arguments(p, PlannerConfig, defaults={"max_candidates": None, "plants": None},
+    cli.add_config_arguments(p, PlannerConfig, defaults={"max_candidates": None, "plants": None,
+                                                         "verify_cores": None},
                              helps={"max_candidates": "Default: decided by the backend "
                                                       "(cli.default_batching).",
                                     "plants": "Default: decided by the backend "
                                               "(cli.default_batching: 1 on a CPU, "
-                                              f"{cli.ACCELERATOR_PLANTS} on an accelerator)."})
+                                              f"{cli.ACCELERATOR_PLANTS} on an accelerator).",
+                                    "verify_cores": "Default: decided by the backend "
+                                                    "(cli.default_batching: on a CPU as many "
+                                                    "as a call has rollouts, up to the cores; "
+                                                    "0 on an accelerator)."})
     cli.add_config_arguments(p, SearchConfig)
     p.add_argument("--batch-envs", type=cli.integer("--batch-envs", True), default=None,
                    help="environments searched in lock step, their candidates verified in one "
@@ -130,6 +135,8 @@ def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchR
 def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
+    if (args.num_processes or 1) == 1 and args.distributed is None:
+        cli.use_host_cores()                # before JAX's backends start
     cli.start_distributed(p, args)          # before any JAX computation (terrain files too)
     say = print if distributed.is_main() else _quiet
     try:
@@ -150,9 +157,10 @@ def main(argv: list[str] | None = None) -> int:
         csv_path = out / "results.csv"
         done = records.done_keys(csv_path) if not args.terrain else set()
         batching = cli.default_batching(len(terrains), args.batch_envs, args.max_candidates,
-                                        plants=args.plants)
+                                        plants=args.plants, verify_cores=args.verify_cores)
         config = cli.config_from_args(PlannerConfig, args, max_candidates=batching.max_candidates,
-                                      plants=batching.plants)
+                                      plants=batching.plants,
+                                      verify_cores=batching.verify_cores)
         setting = records.Setting(args.gait, args.size_ratio, args.method, args.adjust,
                                   args.alpha, args.beta, config.plant, config.plants,
                                   config.quorum, search_config.kinematics_name,
@@ -167,12 +175,14 @@ def main(argv: list[str] | None = None) -> int:
         say(f"verification: {config.plant} plant"
             + (f" + {config.plants - 1} randomized (seed {config.plant_seed}), a candidate "
                f"passes on {config.quorum} of {config.plants}" if config.plants > 1 else "")
+            + (f", split across {config.verify_cores} CPU cores" if config.verify_cores else "")
             + f"; {search_config.kinematics_name} kinematic envelope; {config.networks} "
               "networks", flush=True)
         cli.enable_compilation_cache()
         num_stones = (terrains[0][1].num_stones if args.terrain and terrains
                       else terrain_lib.TerrainConfig().num_stones)
         planner = Planner(config, num_stones=num_stones)
+        planner.verify_devices()                    # enough CPU devices, or one line
         planner.load_networks([search_config])
     except (ValueError, networks.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)

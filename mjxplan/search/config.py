@@ -44,6 +44,11 @@ class PlannerConfig:
       networks: the classifier and predictor: a shipped set (randomized, trained on
         randomized plants; ideal, trained on the ideal plant) or a directory of
         ``python -m mjxplan.train --out``.
+      verify_cores: where verification runs: 0 on the default device (the accelerator, or
+        the CPU as one device); N >= 1 on N of the host's CPU devices, each call's rollouts
+        split across them, one core each (``verify.split_across``; the process must have
+        them, ``jax_num_cpu_devices``, which the search CLI sets). The entry points choose it
+        per backend (``cli.default_batching``).
     """
 
     gait: str = "jump"
@@ -55,12 +60,15 @@ class PlannerConfig:
     plant_quorum: int | None = None
     plant_seed: int = 0
     networks: str = "randomized"
+    verify_cores: int = 0
 
     def __post_init__(self):
         gait_lib.get(self.gait)
         for name in ("max_transitions", "max_candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.verify_cores < 0:
+            raise ValueError(f"verify_cores must be 0 or positive, got {self.verify_cores}")
         verify_lib.check_plants(self.plant, self.plants, self.plant_quorum)
 
     @property

@@ -18,7 +18,6 @@ import time
 from typing import Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from mjxplan import controller as ctrl
@@ -84,23 +83,39 @@ class Planner:
         num_transitions)`` -> ``Verification`` [B]."""
         cfg = self.config
         batched = num_envs is not None
+        devices = self.verify_devices()
         # the plant named (nominal) must be among the successes: the plan's record is its run
         fn = verify_lib.make_robust_verify_fn(self.robot, self.verify_config, cfg.plants,
                                               cfg.quorum, self.residual_fn,
                                               batched_terrain=batched,
-                                              require_first=cfg.plant != "randomized")
+                                              require_first=cfg.plant != "randomized",
+                                              devices=devices)
         b = cfg.max_candidates * (num_envs or 1)
         plants, keys = verify_lib.verification_plants(self.robot, cfg.plants, cfg.plant,
                                                       cfg.plant_seed)
         if batched:
-            terrain = jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[None], b, axis=0),
+            terrain = jax.tree.map(lambda x: np.repeat(np.asarray(x)[None], b, axis=0),
                                    terrain)
-        plans = jnp.zeros((b, cfg.max_transitions, 4, 3), jnp.float32)
-        compiled = fn.lower(self.params, terrain, plans, jnp.zeros((), jnp.int32), plants,
-                            keys).compile()
-        params = self.params
-        return lambda t, p, n: compiled(params, t, jnp.asarray(p, jnp.float32),
-                                        jnp.asarray(n, jnp.int32), plants, keys)
+        place = ((lambda x: x) if devices is None
+                 else lambda x: verify_lib.replicated(devices, x))
+        params, plants, keys = place((self.params, plants, keys))
+        plans = np.zeros((b, cfg.max_transitions, 4, 3), np.float32)
+        compiled = fn.lower(params, place(terrain), place(plans), place(np.zeros((), np.int32)),
+                            plants, keys).compile()
+        return lambda t, p, n: compiled(params, place(t), place(np.asarray(p, np.float32)),
+                                        place(np.asarray(n, np.int32)), plants, keys)
+
+    def verify_devices(self) -> list[jax.Device] | None:
+        """The host CPU devices verification runs on (``PlannerConfig.verify_cores``), None
+        for the default device; a one-line ValueError when the process has fewer."""
+        n = self.config.verify_cores
+        if n == 0:
+            return None
+        cpus = jax.local_devices(backend="cpu")
+        if len(cpus) < n:
+            raise ValueError(f"verification on {n} CPU cores needs as many CPU devices; this "
+                             f"process has {len(cpus)} (jax_num_cpu_devices)")
+        return cpus[:n]
 
     def _timed(self, t0: float) -> float:
         dt = time.perf_counter() - t0
