@@ -349,9 +349,10 @@ def split_across(devices: Sequence[jax.Device], batch_fn: Callable,
                  batched: Sequence[bool]) -> Callable:
     """``batch_fn`` with the leading axis of its ``batched`` arguments split across
     ``devices``, each device running its share of the batch on its own (``jax.shard_map``
-    over a one-axis mesh: no communication, the rows are independent). B need not divide by
-    the devices: the batch is padded with copies of its last row, and the outputs [B] are cut
-    back. The arguments must live on those devices (``replicated``), or be host arrays.
+    over a one-axis mesh: the rows are independent, so nothing crosses devices while they
+    run). B need not divide by the devices: the batch is padded with copies of its last row,
+    and the outputs [B] are cut back (gathered once, at the end). The arguments must live on
+    those devices (``replicated``), or be host arrays.
 
     Meant for the host's CPU cores as devices (``jax_num_cpu_devices``): XLA runs a CPU
     device's program on one core, so a batch of a few rollouts uses one core unless split.

@@ -51,7 +51,22 @@ def test_default_batching_per_backend():
     assert cli.default_batching(5000, max_candidates=1, backend="gpu") == cli.Batching(64, 1, 16)
     assert cli.default_batching(1, backend="gpu") == cli.Batching(1, 1, 16)
     assert cli.default_batching(50, batch_envs=1, backend="gpu") == cli.Batching(1, 1, 16)
-    assert cli.default_batching(50, backend="cpu", plants=4) == cli.Batching(1, 1, 4)
+    assert cli.default_batching(50, backend="cpu", plants=4, cores=1) == cli.Batching(1, 1, 4)
+
+
+def test_default_batching_splits_cpu_calls_across_cores():
+    """On a CPU a call of several rollouts is split across as many cores as it has rollouts
+    (up to the cores); one rollout, one core, an accelerator or the user's 0: not split."""
+    assert cli.default_batching(1, backend="cpu", plants=8, cores=2) == cli.Batching(1, 1, 8, 2)
+    assert cli.default_batching(1, backend="cpu", plants=8, cores=16) == cli.Batching(1, 1, 8, 8)
+    assert cli.default_batching(9, backend="cpu", batch_envs=4, plants=8,
+                                cores=16) == cli.Batching(4, 1, 8, 16)
+    assert cli.default_batching(1, backend="cpu", cores=16) == cli.Batching(1, 1, 1, 0)
+    assert cli.default_batching(1, backend="cpu", plants=8, cores=1) == cli.Batching(1, 1, 8, 0)
+    assert cli.default_batching(1, backend="cpu", plants=8, cores=16,
+                                verify_cores=0) == cli.Batching(1, 1, 8, 0)
+    assert cli.default_batching(1, backend="gpu", cores=16) == cli.Batching(1, 1, 16, 0)
+    assert cli.default_batching(1, backend="gpu", verify_cores=16) == cli.Batching(1, 1, 16, 16)
 
 
 def _cli(*args):
@@ -97,6 +112,8 @@ def test_cli_bad_terrain_file_one_line_error(tmp_path, content, expect):
     (["--plants", "2", "--plant-quorum", "3"], "between 1 and the 2 plants"),
     (["--plant", "perfect"], "unknown plant"),
     (["--networks", "/nonexistent"], "no classifier checkpoint for gait 'jump'"),
+    (["--verify-cores", "-1"], "--verify-cores"),
+    (["--verify-cores", "4096"], "needs as many CPU devices"),
 ])
 def test_cli_bad_arguments_one_line_error(tmp_path, args, expect):
     r = _cli(*args, "--out", str(tmp_path), "--no-adjust")
