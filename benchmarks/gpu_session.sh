@@ -29,6 +29,10 @@
 #           .base_tree && echo COMMIT > .base_tree/COMMIT (add assets/checkpoints for sections
 #           that load networks). Run 2026-12-25 (H200, COMMIT bb8eafc, by hand before the phase
 #           existed): a call of 16 jump plans 3.66 s at bbf657f against 4.50 s
+#   host_cores  verification on the card against the host's CPU cores (verify.split_across,
+#           --verify-cores): one call of VERIFY_SIZES plans both ways, then seeds HC_SEEDS one
+#           environment at a time with verification on HC_SEARCH_CORES (default: all the
+#           cores, then 0, the card) (results.tar.gz: host_cores_verify.txt, hcN/)
 #   cpu_search  search CLI runs on the machine's CPU cores beside the GPU phases after it: each
 #           line of CS_JOBS (a file) is "TAG SEEDS OPTIONS...", run as python -m mjxplan.search
 #           --env-seed SEEDS OPTIONS --out $R/cs/TAG (JAX_PLATFORMS=cpu, nice 10, one core each,
@@ -189,6 +193,21 @@ compare)
   timeout $(left) "${GPU_PIN[@]}" python3 -m benchmarks.terrain $CA > $R/compare_new.txt 2>&1; pack
   (cd .base_tree && MJXPLAN_COMMIT=$(cat COMMIT) timeout $(left) "${GPU_PIN[@]}" \
     python3 -m benchmarks.terrain $CA) > $R/compare_base.txt 2>&1; pack ;;
+host_cores)
+  # the same call of VERIFY_SIZES plans (default 16) on the card and split across the host's
+  # cores (HC_CORES, default "0,16": 0 the card), then one environment at a time (HC_SEEDS,
+  # default 0-9; jump, paper envelope, K = 16, quorum 12, at most 32 rollouts, the
+  # randomized-large classifier) with its verification on the cores and on the card
+  timeout $(left) python3 -m benchmarks.terrain --sections verify --verify-sizes ${VERIFY_SIZES:-16} \
+    --verify-plants randomized --verify-cores ${HC_CORES:-0,16} > $R/host_cores_verify.txt 2>&1; pack
+  HC="--gait jump --method dyn --adjust --kinematics paper --plant nominal --plants 16
+      --plant-quorum 12 --max-rollouts 32 --alpha 0.2 --beta 0.4 --no-picture --batch-envs 1
+      --networks assets/checkpoints/randomized-large/jump --env-seed ${HC_SEEDS:-0-9}"
+  for c in ${HC_SEARCH_CORES:-$(nproc) 0}; do
+    mkdir -p $R/hc$c
+    timeout $(left) python3 -m mjxplan.search $HC --verify-cores $c --out $R/hc$c \
+      > $R/hc$c/log.txt 2>&1; rm -f $R/hc$c/*.json; pack
+  done ;;
 cpu_search)
   [ -f "$CS_JOBS" ] || { echo "error: CS_JOBS must name a job file, got '$CS_JOBS'" >&2; exit 2; }
   [ -n "$CS_RESUME" ] && [ -d $CS_RESUME/cs ] && mkdir -p $R/cs && cp -r $CS_RESUME/cs/. $R/cs/

@@ -76,7 +76,8 @@ def parse_variant(text: str, num_searches: int, batch_envs: int | None,
     batching = cli.default_batching(num_searches, batch_envs, max_candidates, plants=k)
     pc = search_lib.PlannerConfig(gait=gait, adjust=adjust == "adjust",
                                   max_candidates=batching.max_candidates, plant=plant,
-                                  plants=batching.plants, plant_quorum=quorum, networks=nets)
+                                  plants=batching.plants, plant_quorum=quorum, networks=nets,
+                                  verify_cores=batching.verify_cores)
     budget = {k: v for k, v in (("max_rollouts", max_rollouts),
                                 ("max_iterations", max_iterations),
                                 ("max_idle_iterations", max_idle_iterations)) if v is not None}
@@ -196,6 +197,7 @@ def main(argv=None) -> None:
                         "(Planner.search_many overlap; the same results, for timing)")
     p.add_argument("--out", default="search_bench")
     args = p.parse_args(argv)
+    cli.use_host_cores()                    # before JAX's backends start
     seeds = cli.parse_seeds(args.seeds, "--seeds")
     rows, stopped = [], ""
     signal.signal(signal.SIGTERM, _stop)

@@ -111,34 +111,43 @@ def _plans_for(seeds, ratio):
 
 
 def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str] = ("ideal",),
-                mpc_unroll: int = 1) -> None:
+                mpc_unroll: int = 1, cores: list[int] = (0,)) -> None:
     """One verification call's wall time against its number of plans [n], on each plant kind
     of ``plants`` (each plan its own plant: randomized plants are samples from key 7), with
-    the MPC's Riccati sweeps unrolled ``mpc_unroll`` knots per loop iteration."""
+    the MPC's Riccati sweeps unrolled ``mpc_unroll`` knots per loop iteration, on each
+    setting of ``cores`` (``PlannerConfig.verify_cores``: 0 the default device, N the call
+    split across N of the host's CPU devices)."""
     stones = robot_lib.load(num_stones=terrain_lib.TerrainConfig().num_stones)
     cfg = verify_lib.default_verify_config(gait)
     if mpc_unroll != 1:
         cc = cfg.rollout.controller
         cc = dataclasses.replace(cc, mpc=dataclasses.replace(cc.mpc, unroll=mpc_unroll))
         cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, controller=cc))
-    fn = verify_lib.make_verify_fn(stones, cfg, batched_terrain=True, batched_plant=True)
     params = ctrl.default_params(stones)
     terrains, plans, seeds = _plans_for(np.arange(400), 0.7)
     rows = []
-    for kind in plants:
-        base = None
-        for n in sizes:
-            idx = np.arange(n) % len(seeds)
-            t = jax.tree.map(lambda x: x[idx], terrains)
-            compile_s, run_s, v = common.timed(
-                lambda t, p, pl: fn(params, t, p, np.int32(p.shape[1]), pl).success, t,
-                jnp.asarray(plans[idx], jnp.float32), _plants(stones, kind, n), repeats=3)
-            base = base or run_s
-            rows.append([gait, kind, n, f"{run_s:.2f}", f"{run_s / base:.2f}",
-                         f"{100 * np.mean(np.asarray(v)):.0f}", f"{compile_s:.0f}"])
-            print(rows[-1], flush=True)
+    for n_cores in cores:
+        devices = jax.local_devices(backend="cpu")[:n_cores] if n_cores else None
+        fn = verify_lib.make_verify_fn(stones, cfg, batched_terrain=True, batched_plant=True,
+                                       devices=devices)
+        place = (jax.device_put if devices is None
+                 else lambda x: verify_lib.replicated(devices, x))
+        where = f"{n_cores} CPU cores" if n_cores else jax.default_backend()
+        for kind in plants:
+            base = None
+            for n in sizes:
+                idx = np.arange(n) % len(seeds)
+                t = jax.tree.map(lambda x: np.asarray(x)[idx], terrains)
+                compile_s, run_s, v = common.timed(
+                    lambda *a: fn(*a).success,
+                    *place((params, t, plans[idx].astype(np.float32), np.int32(plans.shape[1]),
+                            _plants(stones, kind, n))), repeats=3)
+                base = base or run_s
+                rows.append([gait, kind, where, n, f"{run_s:.2f}", f"{run_s / base:.2f}",
+                             f"{100 * np.mean(np.asarray(v)):.0f}", f"{compile_s:.0f}"])
+                print(rows[-1], flush=True)
     print(common.append("Batched verification cost (straight plans, ratio 0.70)",
-                        ["gait", "plant", "plans per call", "wall s", "x one plan",
+                        ["gait", "plant", "runs on", "plans per call", "wall s", "x one plan",
                          "accepted %", "compile s"], rows,
                         notes=f"Each plan on its own terrain and plant; {plans.shape[1]} "
                               "transitions + settle period + 0.3 s hold; median of 3 calls; "
@@ -338,6 +347,10 @@ def main(argv=None) -> None:
     p.add_argument("--mpc-unroll", type=cli.integer("--mpc-unroll", True), default=1,
                    help="verify section: knots per loop iteration of the MPC's Riccati sweeps "
                         "(mpc.MPCConfig.unroll; default %(default)s)")
+    p.add_argument("--verify-cores", default="0",
+                   help="verify section: comma-separated settings of where the call runs, 0 "
+                        "the default device, N split across N of the host's CPU cores "
+                        "(PlannerConfig.verify_cores; default %(default)s)")
     p.add_argument("--seeds", type=cli.integer("--seeds", True), default=400)
     p.add_argument("--plants", default=",".join(PLANTS),
                    help="plants of the reference section (default %(default)s)")
@@ -355,6 +368,7 @@ def main(argv=None) -> None:
                    help="adjustment section: the plant the plans are verified on (default "
                         "%(default)s)")
     args = p.parse_args(argv)
+    cores = cli.use_host_cores()                # before JAX's backends start
 
     def gaits_of(text):
         gaits = [g for g in text.split(",") if g]
@@ -378,13 +392,19 @@ def main(argv=None) -> None:
     verify_plants = plants_of(args.verify_plants, "--verify-plants")
     reference_plants = plants_of(args.plants, "--plants")
     gaits, ratios = gaits_of(args.gaits), ratios_of(args.ratios)
+    try:
+        verify_cores = [int(c) for c in args.verify_cores.split(",") if c]
+    except ValueError:
+        p.error(f"--verify-cores takes comma-separated integers; got {args.verify_cores!r}")
+    if not verify_cores or any(not 0 <= c <= cores for c in verify_cores):
+        p.error(f"--verify-cores takes 0 to the {cores} cores; got {args.verify_cores!r}")
     if args.adjust_plant not in PLANTS:
         p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {args.adjust_plant!r}")
     sections = args.sections.split(",")
     if "physics" in sections:
         physics(args.batches, args.steps)
     if "verify" in sections:
-        verify_cost("jump", args.verify_sizes, verify_plants, args.mpc_unroll)
+        verify_cost("jump", args.verify_sizes, verify_plants, args.mpc_unroll, verify_cores)
     if "reference" in sections:
         reference(args.seeds, reference_plants, gaits, ratios)
     if "pieces" in sections:

@@ -74,6 +74,7 @@ def table(csv_path: Path, seeds: set[int], ratio: float, method: str,
 def main(argv=None) -> int:
     p = parser()
     args = p.parse_args(argv)
+    cli.use_host_cores(args)                # before JAX's backends start
     try:
         seeds = cli.parse_seeds(args.seeds, "--seeds")
         ratio = terrain_lib.check_ratio(args.ratio)

@@ -181,6 +181,7 @@ def report(csv_path: Path, seeds: set[int], out: Path, policy_csv: Path | None =
 def main(argv=None) -> int:
     p = parser()
     args = p.parse_args(argv)
+    cli.use_host_cores(args)                # before JAX's backends start
     try:
         seeds = cli.parse_seeds(args.seeds, "--seeds")
         ratios = [terrain_lib.check_ratio(r) for r in cli.parse_floats(args.ratios, "--ratios")]

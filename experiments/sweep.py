@@ -249,7 +249,8 @@ def run(cells: Iterable[Cell], seeds: list[int], csv_path: Path, batch_envs: int
         batch = batching.batch_envs
         planner = search_lib.Planner(search_lib.PlannerConfig(
             gait=gait, adjust=adjust, max_candidates=batching.max_candidates, plant=exp.plant,
-            plants=exp.plants, plant_quorum=exp.plant_quorum, networks=exp.networks))
+            plants=exp.plants, plant_quorum=exp.plant_quorum, networks=exp.networks,
+            verify_cores=batching.verify_cores))
         configs = {cell: search_lib.SearchConfig(
             method=cell.pruning, alpha=cell.alpha, beta=cell.beta,
             max_iterations=max_iterations, max_rollouts=max_rollouts,

@@ -135,8 +135,7 @@ def report(out: Path, seed: int | None, terrain: terrain_lib.Terrain, r: SearchR
 def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
-    if (args.num_processes or 1) == 1 and args.distributed is None:
-        cli.use_host_cores()                # before JAX's backends start
+    cli.use_host_cores(args)                # before JAX's backends start
     cli.start_distributed(p, args)          # before any JAX computation (terrain files too)
     say = print if distributed.is_main() else _quiet
     try:
