@@ -368,7 +368,7 @@ def main(argv=None) -> None:
                    help="adjustment section: the plant the plans are verified on (default "
                         "%(default)s)")
     args = p.parse_args(argv)
-    cores = cli.use_host_cores()                # before JAX's backends start
+    cli.use_host_cores()                        # before JAX's backends start
 
     def gaits_of(text):
         gaits = [g for g in text.split(",") if g]
@@ -396,6 +396,7 @@ def main(argv=None) -> None:
         verify_cores = [int(c) for c in args.verify_cores.split(",") if c]
     except ValueError:
         p.error(f"--verify-cores takes comma-separated integers; got {args.verify_cores!r}")
+    cores = len(jax.local_devices(backend="cpu"))
     if not verify_cores or any(not 0 <= c <= cores for c in verify_cores):
         p.error(f"--verify-cores takes 0 to the {cores} cores; got {args.verify_cores!r}")
     if args.adjust_plant not in PLANTS:

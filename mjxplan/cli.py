@@ -176,21 +176,25 @@ class Batching:
 ACCELERATOR_PLANTS = 16
 
 
-def use_host_cores(args: argparse.Namespace | None = None) -> int:
+def use_host_cores(args: argparse.Namespace | None = None) -> None:
     """Gives this process one CPU device per core it may run on (``jax_num_cpu_devices``), so
     that verification can split a call's rollouts across them (``PlannerConfig.verify_cores``;
     XLA runs each CPU device's program on one core). Call it before JAX's backends start.
     Nothing where ``args`` (``add_distributed_arguments``' flags) ask for several processes
-    (each keeps one device) or ``XLA_FLAGS`` sets ``--xla_force_host_platform_device_count``.
-    Returns the cores."""
+    (each keeps one device), ``XLA_FLAGS`` sets ``--xla_force_host_platform_device_count``,
+    or the backends have started already (an entry point's ``main`` called from a process
+    that ran JAX before: it keeps the devices it has; ``jax.local_devices(backend="cpu")``
+    says what there is)."""
     import jax
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     alone = args is None or (getattr(args, "coordinator", None) is None
                              and (getattr(args, "num_processes", 1) or 1) == 1
                              and getattr(args, "distributed", None) is None)
     if alone and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        jax.config.update("jax_num_cpu_devices", max(1, cores or 1))
-    return cores or 1
+        try:
+            jax.config.update("jax_num_cpu_devices", max(1, cores or 1))
+        except RuntimeError:                # backends already started: keep their devices
+            pass
 
 
 def default_batching(num_searches: int, batch_envs: int | None = None,

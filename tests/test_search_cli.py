@@ -36,7 +36,7 @@ def test_every_config_field_has_a_flag_with_help():
                          "--max-rollouts", "3"])
     sc = cli.config_from_args(SearchConfig, args)
     assert sc.method == "kin" and sc.kinematics.reach_factor == 0.7 and sc.max_rollouts == 3
-    pc = cli.config_from_args(PlannerConfig, args, max_candidates=1, plants=1)
+    pc = cli.config_from_args(PlannerConfig, args, max_candidates=1, plants=1, verify_cores=0)
     assert not pc.adjust and pc.max_candidates == 1
 
 
