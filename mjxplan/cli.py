@@ -217,9 +217,11 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
     that a call stays ``ACCELERATOR_PLANS_PER_CALL`` rollouts.
 
     On a CPU a call of several rollouts is split across the host's cores, one device each
-    (``verify_cores``, as many as there are rollouts or cores; measured on the 2-core CPU, 2
-    straight jump plans on randomized plants: 0.69 s a call split, 1.42 s on one core). On an
-    accelerator the call stays on it.
+    (``verify_cores``, as many as there are rollouts or cores; measured on the 2-core CPU, a
+    call of 8 straight jump plans on randomized plants: 1.16 s split, 1.93 s on one core,
+    ``benchmarks.terrain --sections verify --verify-sizes 8 --verify-plants randomized
+    --verify-cores 0,2``). On an accelerator the call stays on it (the card against the
+    host's cores is not measured yet: ``gpu_session.sh host_cores``).
 
     Args:
       num_searches: searches asked for (a search alone verifies one candidate per call; the
