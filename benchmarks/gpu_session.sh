@@ -30,9 +30,10 @@
 #           that load networks). Run 2026-12-25 (H200, COMMIT bb8eafc, by hand before the phase
 #           existed): a call of 16 jump plans 3.66 s at bbf657f against 4.50 s
 #   host_cores  verification on the card against the host's CPU cores (verify.split_across,
-#           --verify-cores): one call of VERIFY_SIZES plans both ways, then seeds HC_SEEDS one
-#           environment at a time with verification on HC_SEARCH_CORES (default: all the
-#           cores, then 0, the card) (results.tar.gz: host_cores_verify.txt, hcN/)
+#           --verify-cores, the cores under JAX_PLATFORMS=cpu): one call of VERIFY_SIZES plans
+#           both ways, then seeds HC_SEEDS one environment at a time with verification on
+#           HC_SEARCH_CORES (default: all the cores, then 0, the card) (results.tar.gz:
+#           host_cores_verify_card.txt, host_cores_verify.txt, hcN/)
 #   cpu_search  search CLI runs on the machine's CPU cores beside the GPU phases after it: each
 #           line of CS_JOBS (a file) is "TAG SEEDS OPTIONS...", run as python -m mjxplan.search
 #           --env-seed SEEDS OPTIONS --out $R/cs/TAG (JAX_PLATFORMS=cpu, nice 10, one core each,
@@ -198,15 +199,24 @@ host_cores)
   # cores (HC_CORES, default "0,16": 0 the card), then one environment at a time (HC_SEEDS,
   # default 0-9; jump, paper envelope, K = 16, quorum 12, at most 32 rollouts, the
   # randomized-large classifier) with its verification on the cores and on the card
+  # Run 2026-12-25 (H200, jax 0.11.2): the card 3.74 s for 16 plans (compile 90 s); with the
+  # CUDA backend loaded, the split across 16 CPU devices crashed (segmentation fault) in
+  # benchmarks.terrain and in the search, so the cores' parts run under JAX_PLATFORMS=cpu
+  # (the planner refuses verify_cores beside an accelerator); there 2 cores ran (2 plans,
+  # 1.60 s a call); 16 under JAX_PLATFORMS=cpu are not tried yet
   timeout $(left) python3 -m benchmarks.terrain --sections verify --verify-sizes ${VERIFY_SIZES:-16} \
-    --verify-plants randomized --verify-cores ${HC_CORES:-0,16} > $R/host_cores_verify.txt 2>&1; pack
+    --verify-plants randomized --verify-cores 0 > $R/host_cores_verify_card.txt 2>&1; pack
+  JAX_PLATFORMS=cpu timeout $(left) python3 -m benchmarks.terrain --sections verify \
+    --verify-sizes ${VERIFY_SIZES:-16} --verify-plants randomized \
+    --verify-cores ${HC_CORES:-$(nproc)} > $R/host_cores_verify.txt 2>&1; pack
   HC="--gait jump --method dyn --adjust --kinematics paper --plant nominal --plants 16
       --plant-quorum 12 --max-rollouts 32 --alpha 0.2 --beta 0.4 --no-picture --batch-envs 1
       --networks assets/checkpoints/randomized-large/jump --env-seed ${HC_SEEDS:-0-9}"
   for c in ${HC_SEARCH_CORES:-$(nproc) 0}; do
     mkdir -p $R/hc$c
-    timeout $(left) python3 -m mjxplan.search $HC --verify-cores $c --out $R/hc$c \
-      > $R/hc$c/log.txt 2>&1; rm -f $R/hc$c/*.json; pack
+    plat=""; [ "$c" != 0 ] && plat=cpu
+    JAX_PLATFORMS=$plat timeout $(left) python3 -m mjxplan.search $HC --verify-cores $c \
+      --out $R/hc$c > $R/hc$c/log.txt 2>&1; rm -f $R/hc$c/*.json; pack
   done ;;
 cpu_search)
   [ -f "$CS_JOBS" ] || { echo "error: CS_JOBS must name a job file, got '$CS_JOBS'" >&2; exit 2; }

@@ -220,8 +220,10 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
     (``verify_cores``, as many as there are rollouts or cores; measured on the 2-core CPU, a
     call of 8 straight jump plans on randomized plants: 1.16 s split, 1.93 s on one core,
     ``benchmarks.terrain --sections verify --verify-sizes 8 --verify-plants randomized
-    --verify-cores 0,2``). On an accelerator the call stays on it (the card against the
-    host's cores is not measured yet: ``gpu_session.sh host_cores``).
+    --verify-cores 0,2``). On an accelerator the call stays on it: beside the CUDA backend
+    a call split across 16 CPU devices crashed (``Planner.verify_devices``), and the card
+    against the host's cores under ``JAX_PLATFORMS=cpu`` is not measured yet
+    (``gpu_session.sh host_cores``).
 
     Args:
       num_searches: searches asked for (a search alone verifies one candidate per call; the

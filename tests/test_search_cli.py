@@ -140,3 +140,17 @@ def test_a_missing_viz_extra_skips_the_picture(tmp_path, monkeypatch):
     report(tmp_path, 4, t, r, setting, 0.0, draw=True)
     assert (tmp_path / "env4_plan.json").exists() and not (tmp_path / "env4.png").exists()
     assert records.records(tmp_path / "results.csv")[0].plan == [[7, 3, 5, 1]]
+
+
+def test_host_cores_refused_beside_an_accelerator(monkeypatch):
+    """Verification split across the host's CPU cores crashed beside the CUDA backend, so the
+    planner refuses it there with one line (it says how to run on the cores instead)."""
+    import jax
+
+    from mjxplan.search import Planner
+    planner = Planner(PlannerConfig(adjust=False, verify_cores=1))
+    assert planner.verify_devices() == jax.local_devices(backend="cpu")[:1]
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    with pytest.raises(ValueError, match="JAX_PLATFORMS=cpu"):
+        planner.verify_devices()
+    assert Planner(PlannerConfig(adjust=False)).verify_devices() is None

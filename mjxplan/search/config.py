@@ -47,8 +47,9 @@ class PlannerConfig:
       verify_cores: where verification runs: 0 on the default device (the accelerator, or
         the CPU as one device); N >= 1 on N of the host's CPU devices, each call's rollouts
         split across them, one core each (``verify.split_across``; the process must have
-        them, ``jax_num_cpu_devices``, which the search CLI sets). The entry points choose it
-        per backend (``cli.default_batching``).
+        them, ``jax_num_cpu_devices``, which the search CLI sets; on a CPU backend only:
+        beside an accelerator it crashed, ``Planner.verify_devices``). The entry points
+        choose it per backend (``cli.default_batching``).
     """
 
     gait: str = "jump"

@@ -107,10 +107,17 @@ class Planner:
 
     def verify_devices(self) -> list[jax.Device] | None:
         """The host CPU devices verification runs on (``PlannerConfig.verify_cores``), None
-        for the default device; a one-line ValueError when the process has fewer."""
+        for the default device; a one-line ValueError when the process has fewer, or when an
+        accelerator is the default device: beside one (an H200, jax 0.11.2, 16 CPU devices)
+        a split call crashed the process with a segmentation fault on 2026-12-25, so there
+        the host's cores are used only with ``JAX_PLATFORMS=cpu`` (2 of them ran there)."""
         n = self.config.verify_cores
         if n == 0:
             return None
+        if jax.default_backend() != "cpu":
+            raise ValueError(f"verification on the host's CPU cores (verify_cores {n}) is not "
+                             f"supported beside a {jax.default_backend()} backend (it crashed in "
+                             "testing); run with JAX_PLATFORMS=cpu, or verify_cores 0")
         cpus = jax.local_devices(backend="cpu")
         if len(cpus) < n:
             raise ValueError(f"verification on {n} CPU cores needs as many CPU devices; this "
