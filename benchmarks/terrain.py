@@ -399,6 +399,8 @@ def main(argv=None) -> None:
     cores = len(jax.local_devices(backend="cpu"))
     if not verify_cores or any(not 0 <= c <= cores for c in verify_cores):
         p.error(f"--verify-cores takes 0 to the {cores} cores; got {args.verify_cores!r}")
+    if any(verify_cores) and jax.default_backend() != "cpu":   # Planner.verify_devices: why
+        p.error("--verify-cores above 0 needs JAX_PLATFORMS=cpu beside an accelerator")
     if args.adjust_plant not in PLANTS:
         p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {args.adjust_plant!r}")
     sections = args.sections.split(",")
