@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import functools
 import itertools
 import re
 
@@ -127,11 +128,10 @@ def verify_cost(gait: str, sizes: list[int], plants: tuple[str, ...] | list[str]
     terrains, plans, seeds = _plans_for(np.arange(400), 0.7)
     rows = []
     for n_cores in cores:
-        devices = jax.local_devices(backend="cpu")[:n_cores] if n_cores else None
+        devices = verify_lib.host_devices(n_cores)
         fn = verify_lib.make_verify_fn(stones, cfg, batched_terrain=True, batched_plant=True,
                                        devices=devices)
-        place = (jax.device_put if devices is None
-                 else lambda x: verify_lib.replicated(devices, x))
+        place = functools.partial(verify_lib.replicated, devices)
         where = f"{n_cores} CPU cores" if n_cores else jax.default_backend()
         for kind in plants:
             base = None
@@ -396,11 +396,13 @@ def main(argv=None) -> None:
         verify_cores = [int(c) for c in args.verify_cores.split(",") if c]
     except ValueError:
         p.error(f"--verify-cores takes comma-separated integers; got {args.verify_cores!r}")
-    cores = len(jax.local_devices(backend="cpu"))
-    if not verify_cores or any(not 0 <= c <= cores for c in verify_cores):
-        p.error(f"--verify-cores takes 0 to the {cores} cores; got {args.verify_cores!r}")
-    if any(verify_cores) and jax.default_backend() != "cpu":   # Planner.verify_devices: why
-        p.error("--verify-cores above 0 needs JAX_PLATFORMS=cpu beside an accelerator")
+    if not verify_cores or min(verify_cores) < 0:
+        p.error(f"--verify-cores takes 0 or more cores; got {args.verify_cores!r}")
+    try:
+        for c in verify_cores:
+            verify_lib.host_devices(c)
+    except ValueError as e:
+        p.error(str(e))
     if args.adjust_plant not in PLANTS:
         p.error(f"--adjust-plant takes {', '.join(PLANTS)}; got {args.adjust_plant!r}")
     sections = args.sections.split(",")

@@ -186,13 +186,14 @@ def use_host_cores(args: argparse.Namespace | None = None) -> None:
     that ran JAX before: it keeps the devices it has; ``jax.local_devices(backend="cpu")``
     says what there is)."""
     import jax
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     alone = args is None or (getattr(args, "coordinator", None) is None
                              and (getattr(args, "num_processes", 1) or 1) == 1
                              and getattr(args, "distributed", None) is None)
     if alone and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                 else os.cpu_count() or 1)
         try:
-            jax.config.update("jax_num_cpu_devices", max(1, cores or 1))
+            jax.config.update("jax_num_cpu_devices", cores)
         except RuntimeError:                # backends already started: keep their devices
             pass
 
@@ -239,8 +240,8 @@ def default_batching(num_searches: int, batch_envs: int | None = None,
         k, plants = max_candidates or 1, plants or 1
         if verify_cores is None:
             cores = cores or len(jax.local_devices(backend="cpu"))
-            rollouts = envs * k * plants
-            verify_cores = min(cores, rollouts) if min(cores, rollouts) > 1 else 0
+            split = min(cores, envs * k * plants)
+            verify_cores = split if split > 1 else 0
         return Batching(envs, k, plants, verify_cores)
     alone = batch_envs == 1 or num_searches <= 1
     k = max_candidates or (1 if alone else 8)

@@ -358,11 +358,10 @@ def split_across(devices: Sequence[jax.Device], batch_fn: Callable,
     device's program on one core, so a batch of a few rollouts uses one core unless split.
     """
     devices = list(devices)
-    mesh = jax.sharding.Mesh(np.asarray(devices), ("plans",))
     spec = jax.sharding.PartitionSpec
     specs = tuple(spec("plans") if b else spec() for b in batched)
-    sharded = jax.shard_map(batch_fn, mesh=mesh, in_specs=specs, out_specs=spec("plans"),
-                            check_vma=False)
+    sharded = jax.shard_map(batch_fn, mesh=_plans_mesh(devices), in_specs=specs,
+                            out_specs=spec("plans"), check_vma=False)
 
     def fn(*args):
         size = next(jax.tree.leaves(a)[0].shape[0] for a, b in zip(args, batched) if b)
@@ -374,11 +373,38 @@ def split_across(devices: Sequence[jax.Device], batch_fn: Callable,
     return fn
 
 
-def replicated(devices: Sequence[jax.Device], tree):
+def _plans_mesh(devices: Sequence[jax.Device]) -> jax.sharding.Mesh:
+    """The one-axis mesh ("plans") ``split_across`` splits a batch over."""
+    return jax.sharding.Mesh(np.asarray(list(devices)), ("plans",))
+
+
+def replicated(devices: Sequence[jax.Device] | None, tree):
     """``tree``'s arrays copied onto every one of ``devices`` (the inputs of a
-    ``split_across`` function compiled for them)."""
-    mesh = jax.sharding.Mesh(np.asarray(list(devices)), ("plans",))
-    return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+    ``split_across`` function compiled for them); devices None: onto the default device."""
+    if devices is None:
+        return jax.device_put(tree)
+    return jax.device_put(tree, jax.sharding.NamedSharding(_plans_mesh(devices),
+                                                           jax.sharding.PartitionSpec()))
+
+
+def host_devices(n: int) -> list[jax.Device] | None:
+    """The first ``n`` of this process's CPU devices to split verification across
+    (``split_across``), None for n = 0 (the default device); a one-line ValueError when the
+    process has fewer, or when an accelerator is the default device: beside one (an H200,
+    jax 0.11.2, 16 CPU devices) a split call crashed the process with a segmentation fault
+    on 2026-12-25, so there the host's cores are used only with ``JAX_PLATFORMS=cpu`` (2 of
+    them ran there)."""
+    if n == 0:
+        return None
+    if jax.default_backend() != "cpu":
+        raise ValueError(f"verification on the host's CPU cores (verify_cores {n}) is not "
+                         f"supported beside a {jax.default_backend()} backend (it crashed in "
+                         "testing); run with JAX_PLATFORMS=cpu, or verify_cores 0")
+    cpus = jax.local_devices(backend="cpu")
+    if len(cpus) < n:
+        raise ValueError(f"verification on {n} CPU cores needs as many CPU devices; this "
+                         f"process has {len(cpus)} (jax_num_cpu_devices)")
+    return cpus[:n]
 
 
 def make_verify_fn(robot: Robot, config: VerifyConfig,

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import functools
 import time
 from typing import Callable, Sequence
 
@@ -96,8 +97,7 @@ class Planner:
         if batched:
             terrain = jax.tree.map(lambda x: np.repeat(np.asarray(x)[None], b, axis=0),
                                    terrain)
-        place = ((lambda x: x) if devices is None
-                 else lambda x: verify_lib.replicated(devices, x))
+        place = functools.partial(verify_lib.replicated, devices)
         params, plants, keys = place((self.params, plants, keys))
         plans = np.zeros((b, cfg.max_transitions, 4, 3), np.float32)
         compiled = fn.lower(params, place(terrain), place(plans), place(np.zeros((), np.int32)),
@@ -106,23 +106,10 @@ class Planner:
                                         place(np.asarray(n, np.int32)), plants, keys)
 
     def verify_devices(self) -> list[jax.Device] | None:
-        """The host CPU devices verification runs on (``PlannerConfig.verify_cores``), None
-        for the default device; a one-line ValueError when the process has fewer, or when an
-        accelerator is the default device: beside one (an H200, jax 0.11.2, 16 CPU devices)
-        a split call crashed the process with a segmentation fault on 2026-12-25, so there
-        the host's cores are used only with ``JAX_PLATFORMS=cpu`` (2 of them ran there)."""
-        n = self.config.verify_cores
-        if n == 0:
-            return None
-        if jax.default_backend() != "cpu":
-            raise ValueError(f"verification on the host's CPU cores (verify_cores {n}) is not "
-                             f"supported beside a {jax.default_backend()} backend (it crashed in "
-                             "testing); run with JAX_PLATFORMS=cpu, or verify_cores 0")
-        cpus = jax.local_devices(backend="cpu")
-        if len(cpus) < n:
-            raise ValueError(f"verification on {n} CPU cores needs as many CPU devices; this "
-                             f"process has {len(cpus)} (jax_num_cpu_devices)")
-        return cpus[:n]
+        """The host CPU devices verification runs on (``PlannerConfig.verify_cores``,
+        ``verify.host_devices``: None for the default device; a one-line ValueError where
+        they cannot be used)."""
+        return verify_lib.host_devices(self.config.verify_cores)
 
     def _timed(self, t0: float) -> float:
         dt = time.perf_counter() - t0
